@@ -1,0 +1,112 @@
+"""Arrow schemas that capture owns: what ingest writes for every take and for every eye crop.
+
+Labelling reads these; nothing downstream reads capture's internals. Coordinates are in the video's display
+orientation (after rotation), in full-resolution pixels; crop coordinates are in crop pixels.
+"""
+
+from __future__ import annotations
+
+import pyarrow as pa
+
+SCHEMA_VERSION = 1
+
+EYES = ("left", "right")  # the subject's own left and right eye
+
+# One row per take: its identity, the labels the plan gives it, what the probe found, the phone pose.
+TAKE_SCHEMA = pa.schema(
+    [
+        pa.field("session_id", pa.string(), nullable=False),
+        pa.field("subject", pa.string(), nullable=False),
+        pa.field("height_m", pa.float32(), nullable=False),
+        pa.field("field", pa.string(), nullable=False),
+        pa.field("protocol", pa.string(), nullable=False),  # name@vN
+        pa.field("take_id", pa.string(), nullable=False),
+        pa.field("kind", pa.string(), nullable=False),  # position | pose
+        pa.field("region_row", pa.int16(), nullable=False),
+        pa.field("region_col", pa.int16(), nullable=False),
+        pa.field("position", pa.string(), nullable=False),  # t1.. | centre
+        pa.field("yaw_deg", pa.float32(), nullable=False),
+        pa.field("pitch_deg", pa.float32(), nullable=False),
+        pa.field("roll_deg", pa.float32(), nullable=False),
+        pa.field("video_path", pa.string(), nullable=False),  # relative to the session folder
+        pa.field("video_sha256", pa.string(), nullable=False),
+        pa.field("apriltag_path", pa.string(), nullable=False),
+        pa.field("apriltag_sha256", pa.string()),  # null when the photo is missing
+        # probe
+        pa.field("codec", pa.string()),
+        pa.field("bit_depth", pa.int8()),
+        pa.field("width", pa.int32()),  # display orientation
+        pa.field("height", pa.int32()),
+        pa.field("fps", pa.float32()),  # mean rate from timestamps
+        pa.field("variable_frame_rate", pa.bool_()),
+        pa.field("duration_s", pa.float32()),
+        pa.field("rotation_deg", pa.int16()),
+        pa.field("frame_count", pa.int32()),
+        # phone pose in the field's world frame (protocols.schema conventions); null when unknown
+        pa.field("phone_pose_ok", pa.bool_(), nullable=False),
+        pa.field("phone_pose_reason", pa.string()),  # why not ok
+        pa.field("phone_R_world", pa.list_(pa.float64(), 9)),  # row-major, world-from-phone-rear-camera
+        pa.field("phone_C_world_m", pa.list_(pa.float64(), 3)),
+        pa.field("phone_reprojection_px", pa.float32()),
+        pa.field("phone_ambiguity_ratio", pa.float32()),
+        pa.field("status", pa.string(), nullable=False),  # ok | failed
+        pa.field("error", pa.string()),
+        pa.field("ingest_version", pa.string(), nullable=False),
+    ]
+)
+
+# One row per frame and eye: where the eye is, its crop, and the measurements labelling needs.
+CROP_SCHEMA = pa.schema(
+    [
+        pa.field("take_id", pa.string(), nullable=False),
+        pa.field("session_id", pa.string(), nullable=False),
+        pa.field("frame_index", pa.int32(), nullable=False),
+        pa.field("time_s", pa.float64(), nullable=False),  # presentation time from the stream
+        pa.field("eye", pa.string(), nullable=False),  # left | right (the subject's)
+        pa.field("face_found", pa.bool_(), nullable=False),
+        pa.field("face_score", pa.float32()),
+        pa.field("eye_in_frame", pa.bool_(), nullable=False),
+        pa.field("tracked", pa.bool_(), nullable=False),  # True: position from tracking, not a full detection
+        pa.field("iris_x_px", pa.float32()),
+        pa.field("iris_y_px", pa.float32()),
+        pa.field("iris_radius_px", pa.float32()),
+        pa.field("inter_ocular_px", pa.float32()),
+        pa.field("openness", pa.float32()),  # eyelid opening / iris diameter; ~1 open, ~0 closed
+        pa.field("blink_score", pa.float32()),  # the locator's own blink score where it has one
+        # the crop: square, centred on the iris, side = CROP_IRIS_RADII iris radii, resampled to crop_px
+        pa.field("crop_jpeg", pa.binary()),  # null when no crop could be cut
+        pa.field("crop_px", pa.int16()),
+        pa.field("crop_px_per_mm", pa.float32()),
+        # measurements on the crop
+        pa.field("sharpness", pa.float32()),
+        pa.field("motion_blur", pa.float32()),
+        pa.field("exposure_over", pa.float32()),  # fraction of saturated pixels
+        pa.field("exposure_under", pa.float32()),  # fraction of near-black pixels
+        pa.field("mean_luma", pa.float32()),
+        pa.field("spot_present", pa.bool_()),
+        pa.field("spot_area_px", pa.float32()),  # in crop pixels
+        pa.field("spot_cx_px", pa.float32()),
+        pa.field("spot_cy_px", pa.float32()),
+        pa.field("spot_bbox", pa.list_(pa.float32(), 4)),  # x0, y0, x1, y1 in crop pixels
+        pa.field("spot_under_lid", pa.float32()),  # share of the expected spot hidden by the eyelid
+        pa.field("spot_edge_cut", pa.float32()),  # share of the spot's boundary on the cornea's edge
+    ]
+)
+
+# One row per failed take (or failed session): what failed and why; the run goes on.
+ERROR_SCHEMA = pa.schema(
+    [
+        pa.field("session", pa.string(), nullable=False),
+        pa.field("take_id", pa.string()),  # null for a session-level failure
+        pa.field("stage", pa.string(), nullable=False),  # session | probe | decode | apriltag | ...
+        pa.field("path", pa.string()),
+        pa.field("reason", pa.string(), nullable=False),
+        pa.field("message", pa.string(), nullable=False),
+        pa.field("time_utc", pa.string(), nullable=False),
+    ]
+)
+
+# Crops span this many iris radii: the limbus is ~5.5 mm in every adult, so every crop covers the same
+# millimetres whatever the camera distance.
+CROP_IRIS_RADII = 2.6
+LIMBUS_RADIUS_MM = 5.5

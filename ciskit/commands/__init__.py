@@ -1,0 +1,1 @@
+"""One module per ``ciskit`` subcommand; each has ``register(subparsers)``."""

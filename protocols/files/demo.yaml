@@ -1,0 +1,59 @@
+# A small protocol for tests and `make demo`: one field like the paper's S2, a 3x3 grid, three yaws,
+# short 1080p/30 takes. Same conventions as paper.yaml.
+name: demo
+version: 1
+description: >
+  One field (D2, the paper's S2 highlight) on a coarse 3x3 grid; 2 s takes at 30 fps, 1920x1080.
+
+grid: {rows: 3, cols: 3}
+
+fields:
+  D2:
+    highlight: {kind: projected_screen, width_m: 1.30, height_m: 1.20, centre_height_m: 1.40}
+    region_side_m: 0.90
+    grid_near_m: 0.60
+    apriltag: {family: tag36h11, id: 2, size_m: 0.30}
+    indistinguishable_rows: []
+
+poses:
+  yaw_deg: [-30, 0, 30]
+  pitch_deg: [0]
+  roll_deg: 0
+
+positions:
+  training:
+    t1: [-0.25, -0.25]
+    t2: [0.25, -0.25]
+    t3: [0.0, 0.25]
+
+runs:
+  position_pose_deg: [0, 0]
+  pose_region: [2, 2]
+  pose_positions: [t1, t2, t3, centre]
+
+take:
+  min_duration_s: 2
+  fps: 30
+  width: 1920
+  height: 1080
+  fps_tolerance: 0.5
+
+subject_heights_m: [1.55, 1.90]
+
+validity:
+  sharpness_min: 0.35
+  motion_blur_max: 0.6
+  openness_min: 0.35
+  spot_area_min_px: 6
+  spot_occluded_max: 0.25
+  spot_edge_cut_max: 0.3
+  exposure_over_max: 0.2
+  exposure_under_max: 0.6
+  face_score_min: 0.5
+
+phone_pose:
+  tag_min_side_px: 40
+  tag_border_margin_px: 4
+  reprojection_max_px: 2.0
+  ambiguity_ratio_min: 3.0
+  decision_margin_min: 30

@@ -1,0 +1,76 @@
+# The capture protocol of Du, Zhang, Zhang and Liu, "Location estimation from an indoor selfie".
+# Units: metres and degrees. World frame per field: origin on the floor below the highlight centre,
+# x along the wall (right when facing it), y up, z into the room. Rows count away from the wall.
+name: paper
+version: 1
+description: >
+  Three fields S1..S3, each with one bright rectangle; 8x8 floor regions; position runs at pose (0, 0) in
+  every region (three training positions and the centre), pose runs of all 27 poses at R(4, 4).
+
+grid: {rows: 8, cols: 8}
+
+fields:
+  S1:
+    highlight: {kind: window, width_m: 2.80, height_m: 1.60, centre_height_m: 1.50}
+    region_side_m: 0.90
+    grid_near_m: 0.60
+    apriltag: {family: tag36h11, id: 1, size_m: 0.40}
+    indistinguishable_rows: [8]
+  S2:
+    highlight: {kind: projected_screen, width_m: 1.30, height_m: 1.20, centre_height_m: 1.40}
+    region_side_m: 0.50
+    grid_near_m: 0.40
+    apriltag: {family: tag36h11, id: 2, size_m: 0.30}
+    indistinguishable_rows: [8]
+  S3:
+    highlight: {kind: screen, width_m: 0.55, height_m: 0.33, centre_height_m: 1.45}
+    region_side_m: 0.25
+    grid_near_m: 0.30
+    apriltag: {family: tag36h11, id: 3, size_m: 0.15}
+    indistinguishable_rows: [8]
+
+poses:
+  yaw_deg: [-60, -45, -30, -15, 0, 15, 30, 45, 60]
+  pitch_deg: [-30, 0, 30]
+  roll_deg: 0
+
+# Offsets from the region centre, in units of the region side. The centre is always the test position.
+positions:
+  training:
+    t1: [-0.25, -0.25]
+    t2: [0.25, -0.25]
+    t3: [0.0, 0.25]
+
+runs:
+  position_pose_deg: [0, 0]
+  pose_region: [4, 4]
+  pose_positions: [t1, t2, t3, centre]
+
+take:
+  min_duration_s: 15
+  fps: 60
+  width: 3840
+  height: 2160
+  fps_tolerance: 0.5
+
+subject_heights_m: [1.50, 1.95]
+
+# Per-crop validity thresholds (see labeling/); scores are defined there.
+validity:
+  sharpness_min: 0.35
+  motion_blur_max: 0.6
+  openness_min: 0.35
+  spot_area_min_px: 6
+  spot_occluded_max: 0.25
+  spot_edge_cut_max: 0.3
+  exposure_over_max: 0.2
+  exposure_under_max: 0.6
+  face_score_min: 0.5
+
+# Acceptance of an AprilTag photo for the phone pose (see capture/).
+phone_pose:
+  tag_min_side_px: 40
+  tag_border_margin_px: 4
+  reprojection_max_px: 2.0
+  ambiguity_ratio_min: 3.0
+  decision_margin_min: 30
