@@ -26,8 +26,13 @@ class CoverageReport:
 
     def lines(self) -> list[str]:
         out = [f"{self.session}: {self.present}/{self.planned} planned takes present"]
-        for label, items in (("missing take", self.missing), ("missing file", self.missing_files),
-                             ("extra take", self.extra), ("duplicate", self.duplicate), ("bad path", self.bad_paths)):
+        for label, items in (
+            ("missing take", self.missing),
+            ("missing file", self.missing_files),
+            ("extra take", self.extra),
+            ("duplicate", self.duplicate),
+            ("bad path", self.bad_paths),
+        ):
             out += [f"  {label}: {item}" for item in items]
         out.append("  complete" if self.complete else "  INCOMPLETE")
         return out
@@ -41,8 +46,12 @@ def check_coverage(session_dir: Path | str, protocol: Protocol | None = None) ->
     takes, problems = scan_takes(root, proto, info.field)
     planned = [t.take_id for t in plan_takes(proto, info.field)]
     present = {t.take_id for t in takes}
-    missing_files = [f"{t.take_id}: {p.relative_to(root)}" for t in takes for p in (t.video, t.apriltag_photo)
-                     if not p.is_file()]
+    missing_files = [
+        f"{t.take_id}: {p.relative_to(root)}"
+        for t in takes
+        for p in (t.video, t.apriltag_photo)
+        if not p.is_file()
+    ]
     return CoverageReport(
         session=str(root),
         planned=len(planned),

@@ -121,13 +121,17 @@ def read_session_info(root: Path) -> SessionInfo:
             raise _fail(path, f"field '{prefix}{key}' is missing")
         val = obj[key]
         if isinstance(val, bool) and kind is not bool or not isinstance(val, kind):
-            raise _fail(path, f"field '{prefix}{key}': expected {getattr(kind, '__name__', kind)}, found {val!r}")
+            raise _fail(
+                path, f"field '{prefix}{key}': expected {getattr(kind, '__name__', kind)}, found {val!r}"
+            )
         return val
 
     consent_raw = raw.get("consent")
     if not isinstance(consent_raw, dict) or consent_raw.get("recorded") is not True:
-        raise ConsentError(f"{path}: consent is not recorded (need 'consent: {{recorded: true, form_id: ..., date: ...}}'); "
-                           "the session is refused and nothing of it is processed")
+        raise ConsentError(
+            f"{path}: consent is not recorded (need 'consent: {{recorded: true, form_id: ..., date: ...}}'); "
+            "the session is refused and nothing of it is processed"
+        )
     form_id = need("form_id", str, consent_raw, "consent.")
     if not form_id.strip():
         raise ConsentError(f"{path}: consent.form_id is empty; the session is refused")
@@ -135,8 +139,11 @@ def read_session_info(root: Path) -> SessionInfo:
 
     subject = need("subject", str)
     if not PSEUDONYM.match(subject):
-        raise _fail(path, f"field 'subject': {subject!r} is not a pseudonym code like 'S01' or 'P-0042' "
-                          "(letters then digits); never store a name")
+        raise _fail(
+            path,
+            f"field 'subject': {subject!r} is not a pseudonym code like 'S01' or 'P-0042' "
+            "(letters then digits); never store a name",
+        )
     height = need("height_m", (int, float))
     if not 0.5 < float(height) < 2.6:
         raise _fail(path, f"field 'height_m': {height!r} is not a plausible height in metres")
@@ -165,7 +172,9 @@ def _check_relative(path: Path, value: str, what: str, line: int | None = None) 
     if not value.strip():
         raise _fail(path, f"{what} is empty", line)
     if p.is_absolute() or re.match(r"^[A-Za-z]:", value):
-        raise _fail(path, f"{what} {value!r} is an absolute path; paths must be relative to the session folder", line)
+        raise _fail(
+            path, f"{what} {value!r} is an absolute path; paths must be relative to the session folder", line
+        )
     if ".." in p.parts:
         raise _fail(path, f"{what} {value!r} leaves the session folder ('..' is not allowed)", line)
     return p
@@ -190,23 +199,44 @@ def scan_takes(root: Path, protocol: Protocol, field: str) -> tuple[list[Session
             line = reader.line_num
             tid = (row.get("take_id") or "").strip()
             if tid not in planned:
-                problems.append(TakesProblem("unknown", tid, line, f"{path}:{line}: take id {tid!r} is not in the "
-                                             f"plan of protocol {protocol.ref} for field {field}"))
+                problems.append(
+                    TakesProblem(
+                        "unknown",
+                        tid,
+                        line,
+                        f"{path}:{line}: take id {tid!r} is not in the "
+                        f"plan of protocol {protocol.ref} for field {field}",
+                    )
+                )
                 continue
             if tid in seen:
-                problems.append(TakesProblem("duplicate", tid, line, f"{path}:{line}: take {tid} is listed again "
-                                             f"(first on line {seen[tid]})"))
+                problems.append(
+                    TakesProblem(
+                        "duplicate",
+                        tid,
+                        line,
+                        f"{path}:{line}: take {tid} is listed again (first on line {seen[tid]})",
+                    )
+                )
                 continue
             try:
                 video = _check_relative(path, (row.get("video") or "").strip(), "video", line)
-                photo = _check_relative(path, (row.get("apriltag_photo") or "").strip(), "apriltag_photo", line)
+                photo = _check_relative(
+                    path, (row.get("apriltag_photo") or "").strip(), "apriltag_photo", line
+                )
             except SessionError as exc:
                 problems.append(TakesProblem("path", tid, line, str(exc)))
                 continue
             dup_file = next((str(f) for f in (video, photo) if str(f) in seen_files), None)
             if dup_file:
-                problems.append(TakesProblem("duplicate", tid, line, f"{path}:{line}: file {dup_file} is already "
-                                             f"used on line {seen_files[dup_file]}"))
+                problems.append(
+                    TakesProblem(
+                        "duplicate",
+                        tid,
+                        line,
+                        f"{path}:{line}: file {dup_file} is already used on line {seen_files[dup_file]}",
+                    )
+                )
                 continue
             seen[tid] = line
             seen_files[str(video)] = line
@@ -223,10 +253,16 @@ def load_session(root: Path | str, protocol: Protocol | None = None) -> Session:
     info = read_session_info(root)
     proto = protocol or load_protocol(info.protocol_name)
     if (proto.name, proto.version) != (info.protocol_name, info.protocol_version):
-        raise _fail(root / SESSION_FILE, f"protocol {info.protocol_name}@v{info.protocol_version} does not match "
-                                         f"the loaded protocol {proto.ref}")
+        raise _fail(
+            root / SESSION_FILE,
+            f"protocol {info.protocol_name}@v{info.protocol_version} does not match "
+            f"the loaded protocol {proto.ref}",
+        )
     if info.field not in proto.fields:
-        raise _fail(root / SESSION_FILE, f"field {info.field!r} is not in protocol {proto.ref} ({sorted(proto.fields)})")
+        raise _fail(
+            root / SESSION_FILE,
+            f"field {info.field!r} is not in protocol {proto.ref} ({sorted(proto.fields)})",
+        )
     takes, problems = scan_takes(root, proto, info.field)
     if problems:
         raise SessionError("; ".join(p.message for p in problems))
@@ -245,7 +281,11 @@ def write_session_info(root: Path, info: SessionInfo) -> None:
         "protocol": {"name": info.protocol_name, "version": info.protocol_version},
         "phone": {"model": info.phone_model},
         "calibration": info.calibration,
-        "consent": {"recorded": info.consent.recorded, "form_id": info.consent.form_id, "date": info.consent.date},
+        "consent": {
+            "recorded": info.consent.recorded,
+            "form_id": info.consent.form_id,
+            "date": info.consent.date,
+        },
         "captured_on": info.captured_on,
     }
     write_text_atomic(Path(root) / SESSION_FILE, yaml.safe_dump(doc, sort_keys=False))

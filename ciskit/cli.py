@@ -35,8 +35,12 @@ def known_errors() -> tuple[type[BaseException], ...]:
     from protocols import ProtocolError
 
     errors: list[type[BaseException]] = [ProtocolError, SessionError, FileNotFoundError]
-    for mod, name in (("capture", "CaptureError"), ("labeling", "LabelingError"), ("dataset", "DatasetError"),
-                      ("training", "TrainingError")):
+    for mod, name in (
+        ("capture", "CaptureError"),
+        ("labeling", "LabelingError"),
+        ("dataset", "DatasetError"),
+        ("training", "TrainingError"),
+    ):
         try:
             errors.append(getattr(importlib.import_module(mod), name))
         except (ImportError, AttributeError):

@@ -65,7 +65,9 @@ def resolve_protocol_path(name_or_path: str | Path) -> Path:
     shipped = shipped_protocols()
     if str(name_or_path) in shipped:
         return shipped[str(name_or_path)]
-    raise ProtocolError(str(name_or_path), "<file>", f"not a file and not a shipped protocol {sorted(shipped)}")
+    raise ProtocolError(
+        str(name_or_path), "<file>", f"not a file and not a shipped protocol {sorted(shipped)}"
+    )
 
 
 def load_protocol(name_or_path: str | Path) -> Protocol:
@@ -98,8 +100,17 @@ class _Reader:
             raise self.fail(f"{path}.{key}".lstrip("."), "missing")
         return obj[key]
 
-    def number(self, obj: Mapping[str, Any], key: str, path: str, *, lo: float | None = None,
-               hi: float | None = None, positive: bool = False, default: float | None = None) -> float:
+    def number(
+        self,
+        obj: Mapping[str, Any],
+        key: str,
+        path: str,
+        *,
+        lo: float | None = None,
+        hi: float | None = None,
+        positive: bool = False,
+        default: float | None = None,
+    ) -> float:
         full = f"{path}.{key}".lstrip(".")
         if key not in obj and default is not None:
             return default
@@ -128,7 +139,9 @@ class _Reader:
             raise self.fail(f"{path}.{key}".lstrip("."), f"expected a non-empty string, found {val!r}")
         return val
 
-    def numbers(self, obj: Mapping[str, Any], key: str, path: str, *, length: int | None = None) -> tuple[float, ...]:
+    def numbers(
+        self, obj: Mapping[str, Any], key: str, path: str, *, length: int | None = None
+    ) -> tuple[float, ...]:
         full = f"{path}.{key}".lstrip(".")
         val = self.get(obj, key, path)
         if not isinstance(val, list) or not val:
@@ -161,17 +174,24 @@ def parse_protocol(raw: Any, *, source: str = "<memory>", sha256: str = "") -> P
                 raise r.fail(f"poses.{label}[{i}]", f"expected an angle within +-90 degrees, found {v}")
         if len(set(values)) != len(values):
             raise r.fail(f"poses.{label}", f"duplicate angles in {list(values)}")
-    poses = PoseSpec(yaw_deg=yaws, pitch_deg=pitches, roll_deg=r.number(poses_raw, "roll_deg", "poses", default=0.0))
+    poses = PoseSpec(
+        yaw_deg=yaws, pitch_deg=pitches, roll_deg=r.number(poses_raw, "roll_deg", "poses", default=0.0)
+    )
 
     pos_raw = r.mapping(r.get(doc, "positions", ""), "positions")
     train_raw = r.mapping(r.get(pos_raw, "training", "positions"), "positions.training")
     training: dict[str, tuple[float, float]] = {}
     for pname, off in train_raw.items():
         if pname == POSITION_CENTRE:
-            raise r.fail(f"positions.training.{pname}", "'centre' is the test position and cannot be a training one")
+            raise r.fail(
+                f"positions.training.{pname}", "'centre' is the test position and cannot be a training one"
+            )
         vals = r.numbers(train_raw, pname, "positions.training", length=2)
         if any(abs(v) > 0.5 for v in vals):
-            raise r.fail(f"positions.training.{pname}", f"offsets must stay inside the region (|v| <= 0.5), found {list(vals)}")
+            raise r.fail(
+                f"positions.training.{pname}",
+                f"offsets must stay inside the region (|v| <= 0.5), found {list(vals)}",
+            )
         training[str(pname)] = (vals[0], vals[1])
     positions = PositionSpec(training=training)
 
@@ -208,10 +228,18 @@ def parse_protocol(raw: Any, *, source: str = "<memory>", sha256: str = "") -> P
             centre_world_m=(0.0, hl.centre_height_m, 0.0),
         )
         if tag.size_m > min(hl.width_m, hl.height_m):
-            raise r.fail(f"{fp}.apriltag.size_m", f"a {tag.size_m} m tag does not fit on the {hl.width_m}x{hl.height_m} m highlight")
+            raise r.fail(
+                f"{fp}.apriltag.size_m",
+                f"a {tag.size_m} m tag does not fit on the {hl.width_m}x{hl.height_m} m highlight",
+            )
         rows_raw = fraw.get("indistinguishable_rows", [])
-        if not isinstance(rows_raw, list) or any(not isinstance(v, int) or not 1 <= v <= grid.rows for v in rows_raw):
-            raise r.fail(f"{fp}.indistinguishable_rows", f"expected a list of row numbers 1..{grid.rows}, found {rows_raw!r}")
+        if not isinstance(rows_raw, list) or any(
+            not isinstance(v, int) or not 1 <= v <= grid.rows for v in rows_raw
+        ):
+            raise r.fail(
+                f"{fp}.indistinguishable_rows",
+                f"expected a list of row numbers 1..{grid.rows}, found {rows_raw!r}",
+            )
         fields[str(fname)] = FieldSpec(
             name=str(fname),
             highlight=hl,
@@ -232,22 +260,44 @@ def parse_protocol(raw: Any, *, source: str = "<memory>", sha256: str = "") -> P
     except ValueError as exc:
         raise r.fail("runs.pose_region", str(exc)) from exc
     pose_positions_raw = runs_raw.get("pose_positions", positions.names())
-    if not isinstance(pose_positions_raw, list) or any(p not in positions.names() for p in pose_positions_raw):
-        raise r.fail("runs.pose_positions", f"expected names from {positions.names()}, found {pose_positions_raw!r}")
-    runs = RunSpec(position_pose_deg=(pos_pose[0], pos_pose[1]), pose_region=pose_region,
-                   pose_positions=tuple(pose_positions_raw))
+    if not isinstance(pose_positions_raw, list) or any(
+        p not in positions.names() for p in pose_positions_raw
+    ):
+        raise r.fail(
+            "runs.pose_positions", f"expected names from {positions.names()}, found {pose_positions_raw!r}"
+        )
+    runs = RunSpec(
+        position_pose_deg=(pos_pose[0], pos_pose[1]),
+        pose_region=pose_region,
+        pose_positions=tuple(pose_positions_raw),
+    )
 
     validity = _threshold_table(r, doc, "validity", VALIDITY_KEYS)
     phone_pose = _threshold_table(r, doc, "phone_pose", PHONE_POSE_KEYS)
 
-    heights = r.numbers(doc, "subject_heights_m", "", length=2) if "subject_heights_m" in doc else (1.50, 1.95)
+    heights = (
+        r.numbers(doc, "subject_heights_m", "", length=2) if "subject_heights_m" in doc else (1.50, 1.95)
+    )
     if not 0.5 < heights[0] < heights[1] < 2.6:
-        raise r.fail("subject_heights_m", f"expected an increasing pair of plausible heights, found {list(heights)}")
+        raise r.fail(
+            "subject_heights_m", f"expected an increasing pair of plausible heights, found {list(heights)}"
+        )
 
     return Protocol(
-        name=name, version=version, description=description, fields=fields, grid=grid, poses=poses,
-        positions=positions, take=take, runs=runs, validity=validity, phone_pose=phone_pose,
-        source=source, sha256=sha256, subject_heights_m=(heights[0], heights[1]),
+        name=name,
+        version=version,
+        description=description,
+        fields=fields,
+        grid=grid,
+        poses=poses,
+        positions=positions,
+        take=take,
+        runs=runs,
+        validity=validity,
+        phone_pose=phone_pose,
+        source=source,
+        sha256=sha256,
+        subject_heights_m=(heights[0], heights[1]),
     )
 
 

@@ -35,8 +35,9 @@ class PlannedTake:
     def __post_init__(self) -> None:
         if self.kind not in TAKE_KINDS:
             raise ValueError(f"take {self.take_id}: kind must be one of {TAKE_KINDS}, found {self.kind!r}")
-        if self.take_id != make_take_id(self.field, self.region_row, self.region_col, self.position,
-                                        self.yaw_deg, self.pitch_deg):
+        if self.take_id != make_take_id(
+            self.field, self.region_row, self.region_col, self.position, self.yaw_deg, self.pitch_deg
+        ):
             raise ValueError(f"take id {self.take_id!r} does not match its own fields")
 
 
@@ -50,8 +51,14 @@ def parse_take_id(take_id: str) -> dict[str, str | int | float]:
     m = _TAKE_ID.match(take_id)
     if not m:
         raise ValueError(f"{take_id!r} is not a take id like 'S2-r4c4-t1-y+15-p+00'")
-    return {"field": m["field"], "region_row": int(m["row"]), "region_col": int(m["col"]),
-            "position": m["position"], "yaw_deg": float(m["yaw"]), "pitch_deg": float(m["pitch"])}
+    return {
+        "field": m["field"],
+        "region_row": int(m["row"]),
+        "region_col": int(m["col"]),
+        "position": m["position"],
+        "yaw_deg": float(m["yaw"]),
+        "pitch_deg": float(m["pitch"]),
+    }
 
 
 def plan_takes(protocol: Protocol, field: str | None = None) -> list[PlannedTake]:
@@ -79,8 +86,18 @@ def plan_takes(protocol: Protocol, field: str | None = None) -> list[PlannedTake
 
 def _take(field: str, kind: str, row: int, col: int, pos: str, yaw: float, pitch: float) -> PlannedTake:
     tid = make_take_id(field, row, col, pos, yaw, pitch)
-    return PlannedTake(tid, kind, field, row, col, pos, float(yaw), float(pitch),
-                       video_file=f"videos/{tid}.mp4", apriltag_file=f"apriltag/{tid}.jpg")
+    return PlannedTake(
+        tid,
+        kind,
+        field,
+        row,
+        col,
+        pos,
+        float(yaw),
+        float(pitch),
+        video_file=f"videos/{tid}.mp4",
+        apriltag_file=f"apriltag/{tid}.jpg",
+    )
 
 
 PLAN_COLUMNS = [f for f in PlannedTake.__dataclass_fields__]
@@ -103,9 +120,11 @@ def plan_to_html(protocol: Protocol, subject: str, takes: list[PlannedTake]) -> 
         if t.field != current:
             current = t.field
             f = protocol.field_spec(t.field)
-            rows.append(f"<tr class='field'><th colspan='8'>Field {html.escape(t.field)}: highlight "
-                        f"{f.highlight.width_m * 100:.0f} x {f.highlight.height_m * 100:.0f} cm, regions of "
-                        f"{f.region_side_m * 100:.0f} cm</th></tr>")
+            rows.append(
+                f"<tr class='field'><th colspan='8'>Field {html.escape(t.field)}: highlight "
+                f"{f.highlight.width_m * 100:.0f} x {f.highlight.height_m * 100:.0f} cm, regions of "
+                f"{f.region_side_m * 100:.0f} cm</th></tr>"
+            )
         rows.append(
             f"<tr><td>{i}</td><td class='box'>&#9744;</td><td><code>{html.escape(t.take_id)}</code></td>"
             f"<td>{t.kind}</td><td>R({t.region_row}, {t.region_col})</td><td>{html.escape(t.position)}</td>"
@@ -120,11 +139,13 @@ td.box{{font-size:14pt;text-align:center}} @media print{{tr{{page-break-inside:a
 {protocol.take.min_duration_s:g} s at {protocol.take.fps:g} fps, {protocol.take.width}x{protocol.take.height};
 then the AprilTag photo with the rear camera, phone held still. Tick each take when both files are saved.</p>
 <table><tr><th>#</th><th>done</th><th>take id</th><th>run</th><th>region</th><th>position</th><th>yaw / pitch</th><th>video file</th></tr>
-{''.join(rows)}</table></body></html>
+{"".join(rows)}</table></body></html>
 """
 
 
-def write_plan(protocol: Protocol, subject: str, out_dir: Path, field: str | None = None) -> tuple[Path, Path]:
+def write_plan(
+    protocol: Protocol, subject: str, out_dir: Path, field: str | None = None
+) -> tuple[Path, Path]:
     """Write ``plan-<subject>.csv`` and ``plan-<subject>.html`` atomically; returns their paths."""
     from protocols.atomic import write_text_atomic
 

@@ -81,7 +81,9 @@ class FieldSpec:
         z = self.grid_near_m + (row - 0.5) * self.region_side_m
         return (x, z)
 
-    def position_m(self, row: int, col: int, position: str, grid: GridSpec, positions: PositionSpec) -> tuple[float, float]:
+    def position_m(
+        self, row: int, col: int, position: str, grid: GridSpec, positions: PositionSpec
+    ) -> tuple[float, float]:
         """(x, z) of a named standing position inside region R(row, col)."""
         cx, cz = self.region_centre_m(row, col, grid)
         fx, fz = positions.offset(position)

@@ -10,7 +10,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("protocol", help="capture protocols: plans and coverage checks")
     psub = p.add_subparsers(dest="protocol_command", required=True, metavar="ACTION")
 
-    plan = psub.add_parser("plan", help="the capture plan of one subject: a CSV of takes and an HTML checklist")
+    plan = psub.add_parser(
+        "plan", help="the capture plan of one subject: a CSV of takes and an HTML checklist"
+    )
     plan.add_argument("protocol", help="a shipped protocol name (paper, demo) or a protocol YAML file")
     plan.add_argument("--subject", required=True, help="the subject's pseudonym, e.g. S01")
     plan.add_argument("--field", default=None, help="only this field (default: every field)")
@@ -39,8 +41,11 @@ def _plan(args: argparse.Namespace) -> int:
     for t in takes:
         key = f"{t.field} {t.kind}"
         by_kind[key] = by_kind.get(key, 0) + 1
-    print(f"{proto.ref}: {len(takes)} takes for {args.subject} ("
-          + ", ".join(f"{k}: {v}" for k, v in sorted(by_kind.items())) + ")")
+    print(
+        f"{proto.ref}: {len(takes)} takes for {args.subject} ("
+        + ", ".join(f"{k}: {v}" for k, v in sorted(by_kind.items()))
+        + ")"
+    )
     print(f"wrote {csv_path} and {html_path}")
     return 0
 
@@ -58,12 +63,16 @@ def _show(args: argparse.Namespace) -> int:
 
     proto = load_protocol(args.protocol)
     print(f"{proto.ref} ({proto.source}, sha256 {proto.sha256[:12]})")
-    print(f"  grid {proto.grid.rows}x{proto.grid.cols}; {len(proto.poses.all_poses())} poses; "
-          f"positions {proto.positions.names()}")
+    print(
+        f"  grid {proto.grid.rows}x{proto.grid.cols}; {len(proto.poses.all_poses())} poses; "
+        f"positions {proto.positions.names()}"
+    )
     t = proto.take
     print(f"  takes >= {t.min_duration_s:g} s at {t.fps:g} fps, {t.width}x{t.height}")
     for f in proto.fields.values():
         h = f.highlight
-        print(f"  field {f.name}: {h.kind} {h.width_m * 100:.0f}x{h.height_m * 100:.0f} cm at {h.centre_height_m} m, "
-              f"regions {f.region_side_m * 100:.0f} cm from z={f.grid_near_m} m; {len(plan_takes(proto, f.name))} takes")
+        print(
+            f"  field {f.name}: {h.kind} {h.width_m * 100:.0f}x{h.height_m * 100:.0f} cm at {h.centre_height_m} m, "
+            f"regions {f.region_side_m * 100:.0f} cm from z={f.grid_near_m} m; {len(plan_takes(proto, f.name))} takes"
+        )
     return 0
