@@ -7,6 +7,7 @@ returns an exit status. Library errors are turned into one-line messages here an
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import logging
 import sys
@@ -41,10 +42,8 @@ def known_errors() -> tuple[type[BaseException], ...]:
         ("dataset", "DatasetError"),
         ("training", "TrainingError"),
     ):
-        try:
+        with contextlib.suppress(ImportError, AttributeError):
             errors.append(getattr(importlib.import_module(mod), name))
-        except (ImportError, AttributeError):
-            pass
     return tuple(errors)
 
 

@@ -181,7 +181,7 @@ def parse_protocol(raw: Any, *, source: str = "<memory>", sha256: str = "") -> P
     pos_raw = r.mapping(r.get(doc, "positions", ""), "positions")
     train_raw = r.mapping(r.get(pos_raw, "training", "positions"), "positions.training")
     training: dict[str, tuple[float, float]] = {}
-    for pname, off in train_raw.items():
+    for pname, _off in train_raw.items():
         if pname == POSITION_CENTRE:
             raise r.fail(
                 f"positions.training.{pname}", "'centre' is the test position and cannot be a training one"
