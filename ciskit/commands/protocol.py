@@ -33,7 +33,8 @@ def _plan(args: argparse.Namespace) -> int:
     from protocols import load_protocol, plan_takes, write_plan
 
     if not PSEUDONYM.match(args.subject):
-        raise ValueError(f"--subject {args.subject!r} is not a pseudonym code like S01")
+        print(f"ciskit protocol plan: error: --subject {args.subject!r} is not a pseudonym code like S01")
+        return 2
     proto = load_protocol(args.protocol)
     csv_path, html_path = write_plan(proto, args.subject, args.out, args.field)
     takes = plan_takes(proto, args.field)
