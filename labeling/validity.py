@@ -1,0 +1,262 @@
+"""Validity of eye crops: a score and a decision per reason, from capture's measurements and thresholds.
+
+Scores: every reason r in :data:`labeling.schema.REASONS` gets ``score_r`` in [0, 1], higher meaning "more
+clearly this problem". A measured quantity ``m`` with a threshold ``t`` is mapped scale-free so that the
+score is exactly 0.5 at the threshold:
+
+* a ``*_max`` threshold (too much is bad): ``m / (m + t)``
+* a ``*_min`` threshold (too little is bad): ``t / (m + t)``
+
+A reason whose evidence is a flag (no face, eye out of frame, phone pose unknown) scores 0 or 1. A reason
+fed by two measurements (blur: sharpness and motion blur) takes the larger score. So every reason is set
+exactly when its score exceeds 0.5, and scores of different reasons are comparable.
+
+Reasons name root causes. A crop without a face cannot show an eye; an eye out of frame has no crop to
+measure; a closed eye hides its spot. Those consequences (:data:`MASKS`) are not listed as reasons of
+their own, though their scores are kept, so a filter can still be re-derived from the scores.
+
+Everything is vectorised over the rows of an Arrow table or a mapping of numpy arrays; one crop's
+measurements (a dict of scalars) go through the same code.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+
+from labeling import LabelingError
+from labeling.schema import REASONS
+
+# Bump when a score's definition changes: it is part of the thresholds hash, so old labels are redone.
+SCORING_VERSION = 1
+
+# Which thresholds feed each reason (names are protocols.loader.VALIDITY_KEYS); calibration fits these.
+REASON_THRESHOLDS: dict[str, tuple[str, ...]] = {
+    "motion_blur": ("sharpness_min", "motion_blur_max"),
+    "eye_closed": ("openness_min",),
+    "spot_missing": ("spot_area_min_px",),
+    "spot_occluded": ("spot_occluded_max", "spot_edge_cut_max"),
+    "overexposed": ("exposure_over_max",),
+    "underexposed": ("exposure_under_max",),
+    "no_face": ("face_score_min",),
+    "eye_out_of_frame": (),
+    "phone_pose_unknown": (),
+}
+
+# A reason on the left hides the reasons on the right: they follow from it and are not causes of their own.
+MASKS: dict[str, tuple[str, ...]] = {
+    "no_face": tuple(r for r in REASONS if r not in ("no_face", "phone_pose_unknown")),
+    "eye_out_of_frame": tuple(
+        r for r in REASONS if r not in ("no_face", "eye_out_of_frame", "phone_pose_unknown")
+    ),
+    "eye_closed": ("spot_missing", "spot_occluded"),
+}
+
+# Crop measurements the scores read (CROP_SCHEMA names); the take's phone_pose_ok joins them per row.
+MEASUREMENT_COLUMNS = (
+    "face_found",
+    "face_score",
+    "eye_in_frame",
+    "openness",
+    "sharpness",
+    "motion_blur",
+    "exposure_over",
+    "exposure_under",
+    "spot_present",
+    "spot_area_px",
+    "spot_under_lid",
+    "spot_edge_cut",
+)
+
+
+@dataclass(frozen=True)
+class Thresholds:
+    """Validated validity thresholds (protocol values with overrides) and their hash."""
+
+    values: Mapping[str, float]
+
+    def __post_init__(self) -> None:
+        needed = {k for keys in REASON_THRESHOLDS.values() for k in keys}
+        missing = sorted(needed - set(self.values))
+        if missing:
+            raise LabelingError(f"validity thresholds missing: {missing} (have {sorted(self.values)})")
+        for name, value in self.values.items():
+            if not np.isfinite(value) or value <= 0:
+                raise LabelingError(f"validity threshold {name} must be a positive number, found {value!r}")
+
+    def __getitem__(self, name: str) -> float:
+        # Measurements are stored as float32: compare in float32 too, so a value equal to its threshold
+        # is on the same side whether it came from a file or from memory.
+        return float(np.float32(self.values[name]))
+
+    @property
+    def sha256(self) -> str:
+        """Hash of the thresholds and the scoring version: labels made with another hash are stale."""
+        doc = {
+            "scoring_version": SCORING_VERSION,
+            "thresholds": {k: float(v) for k, v in self.values.items()},
+        }
+        return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()
+
+    def with_overrides(self, overrides: Mapping[str, float]) -> Thresholds:
+        return Thresholds({**self.values, **{k: float(v) for k, v in overrides.items()}})
+
+
+def thresholds_from_protocol(protocol: Any, overrides: Mapping[str, float] | None = None) -> Thresholds:
+    """The protocol's ``validity:`` table with ``overrides`` (``--set name=value``) applied.
+
+    An override for a name the protocol loader does not know is a typo and raises :class:`LabelingError`.
+    """
+    from protocols.loader import VALIDITY_KEYS
+
+    overrides = dict(overrides or {})
+    unknown = sorted(set(overrides) - VALIDITY_KEYS)
+    if unknown:
+        raise LabelingError(
+            f"unknown validity threshold(s) {unknown}; known ones are {sorted(VALIDITY_KEYS)}"
+        )
+    return Thresholds(dict(protocol.validity)).with_overrides(overrides)
+
+
+def parse_overrides(items: list[str] | None) -> dict[str, float]:
+    """``["motion_blur_max=0.5", ...]`` -> ``{"motion_blur_max": 0.5}``; raises on a malformed item."""
+    out: dict[str, float] = {}
+    for item in items or []:
+        name, sep, value = item.partition("=")
+        try:
+            if not sep:
+                raise ValueError
+            out[name.strip()] = float(value)
+        except ValueError:
+            raise LabelingError(f"--set {item!r}: expected name=number, e.g. motion_blur_max=0.5") from None
+    return out
+
+
+@dataclass(frozen=True)
+class Validity:
+    """Per-crop scores and decisions for n crops: ``scores[r]`` float32 (n,), ``flags`` bool (n, len(REASONS))."""
+
+    scores: Mapping[str, np.ndarray]
+    flags: np.ndarray
+
+    @property
+    def valid(self) -> np.ndarray:
+        """bool (n,): no reason set."""
+        return np.asarray(~self.flags.any(axis=1), dtype=bool)
+
+    def reasons_array(self) -> pa.ListArray:
+        """The ``reasons`` column: for each crop the names of its reasons, in REASONS order."""
+        _, cols = np.nonzero(self.flags)  # row-major, so cols come grouped by crop
+        offsets = np.zeros(len(self.flags) + 1, dtype=np.int32)
+        np.cumsum(self.flags.sum(axis=1), out=offsets[1:])
+        names = np.asarray(REASONS, dtype=object)[cols]
+        return pa.ListArray.from_arrays(pa.array(offsets), pa.array(names, type=pa.string()))
+
+    def reasons_of(self, i: int) -> list[str]:
+        return [r for r, f in zip(REASONS, self.flags[i]) if f]
+
+
+def _column(data: Mapping[str, Any] | pa.Table, name: str, n: int) -> np.ndarray:
+    """A float64 column with nulls as NaN (booleans as 0/1); NaN everywhere when the column is absent."""
+    if isinstance(data, pa.Table):
+        if name not in data.column_names:
+            return np.full(n, np.nan)
+        col = data.column(name)
+        if pa.types.is_boolean(col.type):
+            col = col.cast(pa.int8())
+        return col.cast(pa.float64()).to_numpy(zero_copy_only=False).astype(np.float64, copy=False)
+    if name not in data:
+        return np.full(n, np.nan)
+    arr = np.asarray(data[name], dtype=object).reshape(-1)
+    return np.array([np.nan if v is None else float(v) for v in arr], dtype=np.float64)
+
+
+def _rows(data: Mapping[str, Any] | pa.Table) -> int:
+    if isinstance(data, pa.Table):
+        return data.num_rows
+    for v in data.values():
+        return int(np.asarray(v, dtype=object).reshape(-1).shape[0])
+    return 0
+
+
+def _max_score(m: np.ndarray, t: float) -> np.ndarray:
+    """Too much is bad: 0.5 at the threshold, towards 1 above it; NaN (not measured) scores 0."""
+    m = np.clip(m, 0.0, None)
+    return np.where(np.isnan(m), 0.0, m / (m + t))
+
+
+def _min_score(m: np.ndarray, t: float) -> np.ndarray:
+    """Too little is bad: 0.5 at the threshold, 1 at zero; NaN (not measured) scores 0."""
+    m = np.clip(m, 0.0, None)
+    return np.where(np.isnan(m), 0.0, t / (m + t))
+
+
+def score_crops(
+    data: Mapping[str, Any] | pa.Table, thresholds: Thresholds, phone_pose_ok: Any = True
+) -> Validity:
+    """Scores and reasons for every crop in ``data`` (CROP_SCHEMA measurement columns, n rows).
+
+    ``phone_pose_ok``: a bool for all rows or a bool array (n,), from the take row. Missing columns and
+    nulls count as "not measured": they never make a crop valid by themselves, because a crop whose spot
+    was not measured is ``spot_missing``.
+    """
+    n = _rows(data)
+    col = {name: _column(data, name, n) for name in MEASUREMENT_COLUMNS}
+    t = thresholds
+    s: dict[str, np.ndarray] = {}
+    f: dict[str, np.ndarray] = {}
+
+    face_found = col["face_found"] == 1
+    s["no_face"] = np.where(face_found, _min_score(col["face_score"], t["face_score_min"]), 1.0)
+    f["no_face"] = ~face_found | (col["face_score"] < t["face_score_min"])
+
+    in_frame = col["eye_in_frame"] == 1
+    s["eye_out_of_frame"] = np.where(in_frame, 0.0, 1.0)
+    f["eye_out_of_frame"] = ~in_frame
+
+    s["eye_closed"] = _min_score(col["openness"], t["openness_min"])
+    f["eye_closed"] = col["openness"] < t["openness_min"]
+
+    s["motion_blur"] = np.maximum(
+        _min_score(col["sharpness"], t["sharpness_min"]), _max_score(col["motion_blur"], t["motion_blur_max"])
+    )
+    f["motion_blur"] = (col["sharpness"] < t["sharpness_min"]) | (col["motion_blur"] > t["motion_blur_max"])
+
+    present = col["spot_present"] == 1
+    area = np.where(present, col["spot_area_px"], 0.0)
+    area = np.where(np.isnan(area), 0.0, area)
+    s["spot_missing"] = _min_score(area, t["spot_area_min_px"])
+    f["spot_missing"] = area < t["spot_area_min_px"]
+
+    s["spot_occluded"] = np.maximum(
+        _max_score(col["spot_under_lid"], t["spot_occluded_max"]),
+        _max_score(col["spot_edge_cut"], t["spot_edge_cut_max"]),
+    )
+    f["spot_occluded"] = (col["spot_under_lid"] > t["spot_occluded_max"]) | (
+        col["spot_edge_cut"] > t["spot_edge_cut_max"]
+    )
+
+    s["overexposed"] = _max_score(col["exposure_over"], t["exposure_over_max"])
+    f["overexposed"] = col["exposure_over"] > t["exposure_over_max"]
+    s["underexposed"] = _max_score(col["exposure_under"], t["exposure_under_max"])
+    f["underexposed"] = col["exposure_under"] > t["exposure_under_max"]
+
+    pose_ok = np.broadcast_to(np.asarray(phone_pose_ok, dtype=bool), (n,))
+    s["phone_pose_unknown"] = np.where(pose_ok, 0.0, 1.0)
+    f["phone_pose_unknown"] = ~pose_ok
+
+    flags = np.stack([f[r] for r in REASONS], axis=1) if n else np.zeros((0, len(REASONS)), bool)
+    idx = {r: i for i, r in enumerate(REASONS)}
+    masked = flags.copy()
+    for cause, hidden in MASKS.items():
+        on = flags[:, idx[cause]]
+        for r in hidden:
+            masked[on, idx[r]] = False
+    scores = {r: np.clip(s[r], 0.0, 1.0).astype(np.float32) for r in REASONS}
+    return Validity(scores=scores, flags=masked)
