@@ -16,6 +16,8 @@ from collections.abc import Sequence
 # Order is the order of the pipeline, which is also the order of `ciskit --help`.
 COMMAND_MODULES = [
     "protocol",
+    "label",
+    "report",
 ]
 
 log = logging.getLogger("ciskit")

@@ -11,7 +11,9 @@ from __future__ import annotations
 
 import csv
 import itertools
+import logging
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -20,8 +22,18 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from labeling import LabelingError, source
+from labeling.labels import ProtocolCache
 from labeling.schema import REASONS
-from labeling.validity import MEASUREMENT_COLUMNS, REASON_THRESHOLDS, Thresholds, score_crops
+from labeling.validity import (
+    MEASUREMENT_COLUMNS,
+    REASON_THRESHOLDS,
+    Thresholds,
+    score_crops,
+    thresholds_from_protocol,
+)
+from protocols import Protocol
+
+log = logging.getLogger(__name__)
 
 # The measurement each threshold is compared with (CROP_SCHEMA names).
 THRESHOLD_MEASUREMENT = {
@@ -169,9 +181,19 @@ def _precision_recall(pred: np.ndarray, truth: np.ndarray) -> tuple[float, float
     return p, r
 
 
-def calibrate(work_dir: Path | str, hand_csv: Path | str, thresholds: Thresholds) -> Calibration:
-    """Fit ``thresholds`` to the hand labels in ``hand_csv`` for crops of ``work_dir``."""
+def calibrate(
+    work_dir: Path | str,
+    hand_csv: Path | str,
+    protocol: Protocol | None = None,
+    overrides: Mapping[str, float] | None = None,
+) -> Calibration:
+    """Fit validity thresholds to the hand labels in ``hand_csv`` for crops of ``work_dir``.
+
+    Starts from the thresholds labelling would use (``protocol`` or the one the takes name, with
+    ``overrides``); the result's ``overrides`` hold every threshold that changed, ready for ``--set``.
+    """
     work = Path(work_dir)
+    thresholds = _starting_thresholds(work, protocol, overrides)
     hand = read_hand_labels(hand_csv)
     table, pose_ok, unmatched = _measurements(work, [c for c, _ in hand])
     if table.num_rows == 0:
@@ -224,5 +246,19 @@ def calibrate(work_dir: Path | str, hand_csv: Path | str, thresholds: Thresholds
     is_valid = verdicts == "valid"
     acc_before = float((~flags(start).any(axis=1) == is_valid).mean())
     acc_after = float((~flags(fitted).any(axis=1) == is_valid).mean())
-    overrides = {k: v for k, v in current.items() if v != start.values.get(k)}
-    return Calibration(overrides, fits, table.num_rows, acc_before, acc_after, unmatched)
+    changed = {k: v for k, v in current.items() if v != start.values.get(k)}
+    return Calibration(changed, fits, table.num_rows, acc_before, acc_after, unmatched)
+
+
+def _starting_thresholds(
+    work: Path, protocol: Protocol | None, overrides: Mapping[str, float] | None
+) -> Thresholds:
+    if protocol is None:
+        takes = source.read_takes(work).to_pylist()
+        if not takes:
+            raise LabelingError(f"{work}: no ingested takes to calibrate on")
+        refs = sorted({str(t["protocol"]) for t in takes})
+        if len(refs) > 1:
+            log.warning("takes name several protocols %s; calibrating from %s", refs, refs[0])
+        protocol = ProtocolCache().for_take(next(t for t in takes if t["protocol"] == refs[0]))
+    return thresholds_from_protocol(protocol, overrides)
