@@ -157,3 +157,61 @@ def make_work_dir(tmp_path: Path) -> WorkDirFactory:
         return work
 
     return make
+
+
+BAD = [
+    {"sharpness": 0.1},
+    {"openness": 0.1},
+    {"spot_area_px": 2.0},
+    {"spot_under_lid": 0.6},
+    {"exposure_over": 0.5},
+    {"exposure_under": 0.9},
+    {"face_found": False, "face_score": None},
+    {"eye_in_frame": False},
+]
+
+
+def phone_rotation(yaw_deg: float, pitch_deg: float) -> list[float]:
+    """World-from-rear-camera R (row-major) of a phone whose camera axis points at the wall, turned a bit."""
+    y, p = np.radians(yaw_deg), np.radians(pitch_deg)
+    axis = np.array([np.sin(y) * np.cos(p), np.sin(p), -np.cos(y) * np.cos(p)])
+    x = np.cross([0.0, 1.0, 0.0], axis)
+    x /= np.linalg.norm(x)
+    return np.stack([x, np.cross(axis, x), axis], axis=1).reshape(-1).tolist()
+
+
+@pytest.fixture
+def study_work_dir(tmp_path: Path) -> Path:
+    return build_study(tmp_path / "study")
+
+
+def build_study(work: Path) -> Path:
+    """Two subjects of the demo protocol, all but the last 6 planned takes, 20 crops each; problems grow
+    with the row (distance), spots shrink with it; one take in 20 without a phone pose."""
+    rng = np.random.default_rng(0)
+    proto = load_protocol("demo")
+    for subj, height in (("S01", 1.62), ("S02", 1.81)):
+        sess = f"{subj}-D2"
+        for t in plan_takes(proto)[:-6]:
+            meas = [
+                dict(BAD[int(rng.integers(len(BAD)))])
+                if rng.random() < 0.1 + 0.05 * t.region_row
+                else {"spot_area_px": float(200 / t.region_row**2 * rng.uniform(0.8, 1.2))}
+                for _ in range(20)
+            ]
+            over = {
+                "height_m": height,
+                "phone_R_world": phone_rotation(rng.normal(0, 4), rng.normal(0, 4)),
+                "phone_pose_ok": bool(rng.random() > 0.05),
+            }
+            write_rows(
+                work / "ingest" / "takes" / sess / f"{t.take_id}.parquet",
+                [take_row(sess, t.take_id, **over)],
+                TAKE_SCHEMA,
+            )
+            write_rows(
+                work / "ingest" / "crops" / sess / f"{t.take_id}.parquet",
+                crop_rows(sess, t.take_id, meas),
+                CROP_SCHEMA,
+            )
+    return work
