@@ -18,6 +18,7 @@ COMMAND_MODULES = [
     "protocol",
     "label",
     "report",
+    "inspect",
 ]
 
 log = logging.getLogger("ciskit")
