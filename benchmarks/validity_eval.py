@@ -1,0 +1,251 @@
+"""Precision and recall of every validity reason on simulated sessions with injected problems.
+
+For each seed: ``ciskit simulate`` (blur, blinks and occlusions at known frames), real ``ciskit ingest``,
+``ciskit label``; then every label row is joined with the simulator's truth sidecar on (take, frame, eye)
+and each reason's decision is compared with what the truth says. Prints one table per seed and one
+pooled over the seeds; ``--check`` exits 1 when a reason with positives is under ``--target``.
+
+Truth per reason (``truth`` columns of capture.simulate.take.TRUTH_SCHEMA). A reason is decided against a
+threshold, so frames right at the threshold in the truth are "don't care" (neither positive nor negative);
+the bands are printed with the table:
+
+* motion_blur: positive inside an injected blur at least BLUR_MIN_RADII iris radii long; negative outside
+  any blur.
+* eye_closed: positive when the truth openness is below OPEN_POS, negative above OPEN_NEG.
+* spot_occluded: positive when at least OCC_POS of the spot is hidden, negative under OCC_NEG; frames
+  where the eye is not clearly open or the spot is gone are left to eye_closed / spot_missing.
+* spot_missing: positive when the visible spot is under MISSING_POS of the unoccluded one (or none at
+  all), negative over MISSING_NEG; only on clearly open eyes.
+* eye_out_of_frame: positive when the truth says the eye is out of frame.
+* the others (no_face, exposure, phone pose) have no injected positives here: their false positives count.
+
+Run small and nice: ``nice -n 10 .venv/bin/python benchmarks/validity_eval.py --seeds 1 2 3``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import io
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+REPO = Path(__file__).resolve().parents[1]
+if str(REPO) not in sys.path:
+    sys.path.insert(0, str(REPO))
+
+from ciskit.cli import main as ciskit  # noqa: E402
+from labeling import REASONS, label_work_dir, read_labels  # noqa: E402
+
+BLUR_MIN_RADII = 0.3
+OPEN_POS, OPEN_NEG = 0.2, 0.5
+OCC_POS, OCC_NEG = 0.35, 0.15
+MISSING_POS, MISSING_NEG = 0.05, 0.5
+
+
+@dataclass
+class Counts:
+    tp: int = 0
+    fp: int = 0
+    fn: int = 0
+    tn: int = 0
+    dont_care: int = 0
+
+    def add(self, pred: np.ndarray, pos: np.ndarray, neg: np.ndarray) -> None:
+        self.tp += int((pred & pos).sum())
+        self.fn += int((~pred & pos).sum())
+        self.fp += int((pred & neg).sum())
+        self.tn += int((~pred & neg).sum())
+        self.dont_care += int((~pos & ~neg).sum())
+
+    @property
+    def precision(self) -> float:
+        return self.tp / (self.tp + self.fp) if self.tp + self.fp else float("nan")
+
+    @property
+    def recall(self) -> float:
+        return self.tp / (self.tp + self.fn) if self.tp + self.fn else float("nan")
+
+
+def truth_classes(t: dict[str, np.ndarray]) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """(positive, negative) masks per reason from truth columns (arrays of one length)."""
+    n = len(t["frame_index"])
+    in_frame = t["eye_in_frame"]
+    openness = t["openness"]
+    is_open = (openness > OPEN_NEG) & in_frame
+    unocc = t["spot_area_unoccluded_px"]
+    visible = np.where(unocc > 0, t["spot_area_px"] / np.maximum(unocc, 1e-9), 0.0)
+    occ = t["occluded_fraction"]
+    blur_radii = t["blur_length_px"] / np.maximum(t["iris_radius_px"], 1e-9)
+    none = np.zeros(n, bool)
+    out = {
+        "motion_blur": (
+            t["motion_blur"] & (blur_radii >= BLUR_MIN_RADII) & in_frame,
+            ~t["motion_blur"] & in_frame,
+        ),
+        "eye_closed": ((openness < OPEN_POS) & in_frame, is_open),
+        "spot_occluded": (
+            is_open & (occ >= OCC_POS) & (visible >= MISSING_NEG),
+            is_open & (occ < OCC_NEG) & (visible >= MISSING_NEG),
+        ),
+        "spot_missing": (is_open & (visible < MISSING_POS), is_open & (visible >= MISSING_NEG)),
+        "eye_out_of_frame": (~in_frame, in_frame),
+    }
+    for r in REASONS:
+        out.setdefault(r, (none, np.ones(n, bool)))
+    return out
+
+
+def simulate_and_label(seed: int, root: Path, args: argparse.Namespace) -> tuple[Path, Path, float]:
+    sim, work = root / f"sim-{seed}", root / f"work-{seed}"
+    t0 = time.perf_counter()
+    quiet = contextlib.redirect_stdout(io.StringIO())
+    with quiet:
+        rc = ciskit(
+            [
+                "simulate",
+                args.protocol,
+                "--subjects",
+                "1",
+                "--seed",
+                str(seed),
+                "--width",
+                str(args.width),
+                "--height",
+                str(args.height),
+                "--duration-s",
+                str(args.duration_s),
+                "--max-takes",
+                str(args.max_takes),
+                "--blur-rate",
+                str(args.rate),
+                "--blink-rate",
+                str(args.rate),
+                "--occlusion-rate",
+                str(args.rate),
+                "--out",
+                str(sim),
+            ]
+        )
+        if rc != 0:
+            raise SystemExit(f"simulate seed {seed} failed ({rc})")
+        sessions = sorted(p for p in sim.iterdir() if (p / "session.yaml").is_file())
+        for session in sessions:
+            rc = ciskit(["ingest", str(session), "--out", str(work)])
+            if rc not in (0, 1):
+                raise SystemExit(f"ingest {session} failed ({rc})")
+    summary = label_work_dir(work)
+    if summary.failed:
+        raise SystemExit(f"labelling failed: {summary.failed}")
+    return sim, work, time.perf_counter() - t0
+
+
+def evaluate(sim: Path, work: Path) -> tuple[dict[str, Counts], int, int]:
+    """Counts per reason; and how many truth rows had no label row, and label rows in all."""
+    labels = read_labels(work, columns=["session_id", "take_id", "frame_index", "eye", "reasons"])
+    counts = {r: Counts() for r in REASONS}
+    unlabelled = 0
+    by_take: dict[tuple[str, str], pa.Table] = {}
+    for (s, t), part in _group(labels).items():
+        by_take[(s, t)] = part
+    for truth_path in sorted((sim / "truth").glob("*/*.parquet")):
+        key = (truth_path.parent.name, truth_path.stem)
+        truth = pq.read_table(truth_path)
+        lab = by_take.get(key)
+        if lab is None:
+            unlabelled += truth.num_rows
+            continue
+        index = {
+            (f, e): i for i, (f, e) in enumerate(zip(lab["frame_index"].to_pylist(), lab["eye"].to_pylist()))
+        }
+        rows = [index.get((f, e)) for f, e in zip(truth["frame_index"].to_pylist(), truth["eye"].to_pylist())]
+        keep = np.array([r is not None for r in rows])
+        unlabelled += int((~keep).sum())
+        picked = [r for r in rows if r is not None]
+        reasons = [set(x) for x in lab["reasons"].take(pa.array(picked, pa.int64())).to_pylist()]
+        t = {c: truth[c].to_numpy(zero_copy_only=False)[keep] for c in truth.column_names}
+        for reason, (pos, neg) in truth_classes(t).items():
+            pred = np.array([reason in rs for rs in reasons], bool)
+            counts[reason].add(pred, pos, neg)
+    return counts, unlabelled, labels.num_rows
+
+
+def _group(labels: pa.Table) -> dict[tuple[str, str], pa.Table]:
+    out = {}
+    keys = list(zip(labels["session_id"].to_pylist(), labels["take_id"].to_pylist()))
+    for key in dict.fromkeys(keys):
+        mask = np.array([k == key for k in keys])
+        out[key] = labels.filter(pa.array(mask))
+    return out
+
+
+def _fmt(v: float) -> str:
+    return "   n/a" if np.isnan(v) else f"{v:6.3f}"
+
+
+def print_table(title: str, counts: dict[str, Counts]) -> None:
+    print(f"\n{title}")
+    print(f"  {'reason':<20}{'TP':>6}{'FP':>6}{'FN':>6}{'TN':>7}{'skip':>6}  {'precision':>9}  {'recall':>7}")
+    for r in REASONS:
+        c = counts[r]
+        print(
+            f"  {r:<20}{c.tp:>6}{c.fp:>6}{c.fn:>6}{c.tn:>7}{c.dont_care:>6}  {_fmt(c.precision):>9}  {_fmt(c.recall):>7}"
+        )
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
+    p.add_argument("--protocol", default="demo")
+    p.add_argument("--width", type=int, default=640)
+    p.add_argument("--height", type=int, default=360)
+    p.add_argument("--duration-s", type=float, default=2.0)
+    p.add_argument("--max-takes", type=int, default=4)
+    p.add_argument(
+        "--rate", type=float, default=1.0, help="injected blur, blink and occlusion events per second"
+    )
+    p.add_argument("--target", type=float, default=0.95)
+    p.add_argument("--check", action="store_true", help="exit 1 when a reason is under the target")
+    p.add_argument("--keep", type=Path, default=None, help="keep simulated sessions and work dirs here")
+    args = p.parse_args(argv)
+
+    print(
+        f"validity_eval: seeds {args.seeds}, {args.protocol} {args.width}x{args.height}, {args.duration_s:g} s "
+        f"takes, {args.max_takes} takes per seed, {args.rate:g} events/s of each kind"
+    )
+    print(
+        f"truth bands: blur >= {BLUR_MIN_RADII} iris radii; eye closed openness < {OPEN_POS} (open > {OPEN_NEG}); "
+        f"occluded >= {OCC_POS} (clear < {OCC_NEG}); spot missing visible < {MISSING_POS} (present >= {MISSING_NEG})"
+    )
+    pooled = {r: Counts() for r in REASONS}
+    with tempfile.TemporaryDirectory(prefix="validity-eval-") as tmp:
+        root = args.keep or Path(tmp)
+        for seed in args.seeds:
+            sim, work, secs = simulate_and_label(seed, root, args)
+            counts, unlabelled, rows = evaluate(sim, work)
+            print_table(
+                f"seed {seed}: {rows} crops labelled, {unlabelled} truth rows without a label ({secs:.0f} s)",
+                counts,
+            )
+            for r in REASONS:
+                for f in ("tp", "fp", "fn", "tn", "dont_care"):
+                    setattr(pooled[r], f, getattr(pooled[r], f) + getattr(counts[r], f))
+    print_table(f"pooled over {len(args.seeds)} seeds", pooled)
+    short = [
+        r
+        for r, c in pooled.items()
+        if (c.tp + c.fn and c.recall < args.target) or (c.tp + c.fp and c.precision < args.target)
+    ]
+    print(f"\nreasons under {args.target}: {short or 'none'}")
+    return 1 if args.check and short else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

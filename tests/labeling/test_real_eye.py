@@ -1,0 +1,92 @@
+"""A real eye photo through capture's per-crop measurement and labelling's validity.
+
+isocialdb_002_002_L.jpg is a real visible-light eye crop with a sharp rectangular window reflection on the
+cornea. Its iris (limbus) circle, fitted by hand on the photo, is centred at (172, 142) px with a radius of
+61 px; the crop is cut the way ingest cuts one (square, CROP_IRIS_RADII radii wide, centred on the iris).
+"""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+import capture
+from capture.records import CROP_IRIS_RADII
+from labeling import score_crops, thresholds_from_protocol
+from protocols import load_protocol
+
+IRIS_X_PX, IRIS_Y_PX, IRIS_R_PX = 172.0, 142.0, 61.0
+CROP_PX = 128
+# Where the window reflection is on the photo (its bright rectangle, by eye): right of the pupil.
+WINDOW_X_PX, WINDOW_Y_PX = 195.0, 135.0
+
+
+def _measure_crop():
+    fn = getattr(capture, "measure_crop", None)
+    if fn is None:
+        pytest.skip("capture does not export measure_crop yet (needed to measure a single crop)")
+    return fn
+
+
+def _cut(gray: np.ndarray) -> np.ndarray:
+    """Luma crop (CROP_PX, CROP_PX) float32 in [0, 1], centred on the iris, CROP_IRIS_RADII radii wide."""
+    s = CROP_PX / (CROP_IRIS_RADII * IRIS_R_PX)
+    m = np.float32([[s, 0, (CROP_PX - 1) / 2 - s * IRIS_X_PX], [0, s, (CROP_PX - 1) / 2 - s * IRIS_Y_PX]])
+    crop = cv2.warpAffine(gray, m, (CROP_PX, CROP_PX), flags=cv2.INTER_AREA, borderMode=cv2.BORDER_REPLICATE)
+    return crop.astype(np.float32) / 255.0
+
+
+def _to_crop(x: float, y: float) -> tuple[float, float]:
+    s = CROP_PX / (CROP_IRIS_RADII * IRIS_R_PX)
+    return ((CROP_PX - 1) / 2 + s * (x - IRIS_X_PX), (CROP_PX - 1) / 2 + s * (y - IRIS_Y_PX))
+
+
+def _validity(measures) -> list[str]:
+    """Reasons for one crop: capture's measurements, with the locator's part (face, eye open) given."""
+    row = {k: [v] for k, v in vars(measures).items() if k != "spot_bbox"}
+    row |= {"face_found": [True], "face_score": [1.0], "eye_in_frame": [True], "openness": [1.0]}
+    thresholds = thresholds_from_protocol(load_protocol("paper"))
+    return score_crops(row, thresholds).reasons_of(0)
+
+
+@pytest.fixture
+def eye(shared_data):
+    img = cv2.imread(str(shared_data / "eyes" / "isocialdb_002_002_L.jpg"), cv2.IMREAD_GRAYSCALE)
+    assert img is not None and img.shape == (300, 350)
+    return img
+
+
+def test_window_reflection_found_inside_the_iris(eye):
+    m = _measure_crop()(_cut(eye))
+    assert m.spot_present
+    wx, wy = _to_crop(WINDOW_X_PX, WINDOW_Y_PX)
+    assert math.hypot(m.spot_cx_px - wx, m.spot_cy_px - wy) < 6, "the spot found is not the window"
+    limbus_crop_px = CROP_PX / CROP_IRIS_RADII
+    centre = (CROP_PX - 1) / 2
+    assert math.hypot(m.spot_cx_px - centre, m.spot_cy_px - centre) < 0.6 * limbus_crop_px
+    assert _validity(m) == []
+
+
+@pytest.mark.parametrize(
+    "blur",
+    [
+        pytest.param(lambda g: cv2.blur(g, (21, 1)), id="motion-horizontal"),
+        pytest.param(lambda g: cv2.filter2D(g, -1, np.eye(15, dtype=np.float32) / 15), id="motion-diagonal"),
+        pytest.param(lambda g: cv2.GaussianBlur(g, (0, 0), 4), id="defocus"),
+    ],
+)
+def test_blurred_copy_is_flagged_motion_blur(eye, blur):
+    assert _validity(_measure_crop()(_cut(blur(eye)))) == ["motion_blur"]
+
+
+def test_copy_with_the_spot_covered_is_flagged_spot_missing(eye):
+    covered = eye.copy()
+    # cover the window reflection with the iris around it, as an opaque lash or finger would
+    mask = np.zeros_like(eye)
+    cv2.circle(mask, (int(WINDOW_X_PX), int(WINDOW_Y_PX)), 14, 255, -1)
+    covered = cv2.inpaint(covered, mask, 5, cv2.INPAINT_TELEA)
+    m = _measure_crop()(_cut(covered))
+    assert _validity(m) == ["spot_missing"]
