@@ -51,16 +51,15 @@ def is_run_dir(path: Path) -> bool:
 def read_run_predictions(path: Path) -> tuple[pa.Table, list[str]]:
     """The predictions table and its model names, read through training's public face when it has one."""
     try:
-        from training import prediction_models, read_predictions
-    except ImportError:
+        from training import read_predictions
+    except ImportError:  # training's public face is optional for looking at a finished run
         import pyarrow.parquet as pq
 
         table = pq.read_table(path)
-        raw = (table.schema.metadata or {}).get(b"ciskit.predictions.models", b"")
-        models = [m for m in raw.decode().split(",") if m]
     else:
         table = read_predictions(path)
-        models = prediction_models(table)
+    raw = (table.schema.metadata or {}).get(b"ciskit.predictions.models", b"")
+    models = [m for m in raw.decode().split(",") if m]
     if not models:
         suffix = f"_{TARGETS[0]}"
         models = [
