@@ -1,0 +1,283 @@
+"""From crops with labels to model inputs.
+
+A :class:`CropSource` gives two things per split side: the label columns as an Arrow table (for the
+baselines and the target statistics; no images) and a torch ``IterableDataset`` of row dicts with an
+``image`` (uint8 H x W x 3) and the label columns. :class:`DatasetSource` reads a ciskit dataset through
+``dataset.CropStream``; :class:`TableSource` serves an in-memory Arrow table with the same columns (tests,
+benchmarks). :func:`make_loader` turns either into batches of tensors.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+import torch
+from torch.utils.data import DataLoader, IterableDataset, get_worker_info
+
+from training.columns import AUX, KEYS, LABEL_COLUMNS, SIDES, SPOT, TARGETS, label_matrix, num, spot_matrix
+from training.config import TrainConfig
+from training.errors import TrainingError
+
+log = logging.getLogger(__name__)
+
+# torchvision's ImageNet statistics, so a local pretrained trunk sees what it was trained on.
+IMAGE_MEAN = np.array([0.485, 0.456, 0.406], dtype=np.float32)
+IMAGE_STD = np.array([0.229, 0.224, 0.225], dtype=np.float32)
+
+
+@dataclass(frozen=True)
+class Normalisation:
+    """Per-column mean and std of the targets and the highlight size, from the training side."""
+
+    target_mean: tuple[float, ...]
+    target_std: tuple[float, ...]
+    aux_mean: tuple[float, ...]
+    aux_std: tuple[float, ...]
+
+    @classmethod
+    def from_labels(cls, labels: pa.Table) -> Normalisation:
+        if labels.num_rows == 0:
+            raise TrainingError("no training rows: the split's train side has no valid crops")
+        t = label_matrix(labels, TARGETS)
+        a = label_matrix(labels, AUX)
+        return cls(*_mean_std(t), *_mean_std(a))
+
+    def encode_targets(self, y: np.ndarray) -> np.ndarray:
+        """(N, 5) targets in their units -> standardised."""
+        return (y - np.asarray(self.target_mean)) / np.asarray(self.target_std)
+
+    def decode_targets(self, z: np.ndarray) -> np.ndarray:
+        """(N, 5) standardised -> metres and degrees."""
+        return z * np.asarray(self.target_std) + np.asarray(self.target_mean)
+
+    def encode_aux(self, a: np.ndarray) -> np.ndarray:
+        return (a - np.asarray(self.aux_mean)) / np.asarray(self.aux_std)
+
+    def to_dict(self) -> dict[str, list[float]]:
+        return {k: list(v) for k, v in self.__dict__.items()}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Sequence[float]]) -> Normalisation:
+        return cls(
+            **{k: tuple(float(x) for x in d[k]) for k in ("target_mean", "target_std", "aux_mean", "aux_std")}
+        )
+
+
+def _mean_std(x: np.ndarray) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    mean = x.mean(axis=0)
+    std = x.std(axis=0)
+    # A constant column (one field, one pose) carries no information: leave it at zero after encoding.
+    std = np.where(std > 1e-9, std, 1.0)
+    return tuple(float(v) for v in mean), tuple(float(v) for v in std)
+
+
+class CropSource:
+    """Where crops come from: labels (no images) and a stream of row dicts, per split side."""
+
+    name = "crops"
+
+    def labels(self, side: str) -> pa.Table:
+        raise NotImplementedError
+
+    def stream(self, side: str, *, shuffle: bool, seed: int) -> IterableDataset:
+        raise NotImplementedError
+
+
+class TableSource(CropSource):
+    """An in-memory table with an ``image`` column (JPEG bytes or H x W x 3 uint8 lists) and label columns.
+
+    ``split`` maps take_id -> 'train' | 'test' (a table with take_id, side, as ``dataset.read_split``
+    returns). Rows with ``valid == False`` are dropped when the column is there, as CropStream does.
+    """
+
+    def __init__(self, table: pa.Table, split: pa.Table, name: str = "table"):
+        missing = [c for c in (*LABEL_COLUMNS, "image") if c not in table.column_names]
+        if missing:
+            raise TrainingError(f"{name}: crop table lacks columns {missing}")
+        if "valid" in table.column_names:
+            table = table.filter(pc.equal(table.column("valid"), True))
+        self.table = table
+        self.name = name
+        self._side = dict(zip(split.column("take_id").to_pylist(), split.column("side").to_pylist()))
+
+    def _rows(self, side: str) -> pa.Table:
+        _check_side(side)
+        mask = pa.array([self._side.get(t) == side for t in self.table.column("take_id").to_pylist()])
+        return self.table.filter(mask)
+
+    def labels(self, side: str) -> pa.Table:
+        return self._rows(side).select(list(LABEL_COLUMNS))
+
+    def stream(self, side: str, *, shuffle: bool, seed: int) -> IterableDataset:
+        return _TableStream(self._rows(side), shuffle=shuffle, seed=seed)
+
+
+class _TableStream(IterableDataset):
+    """Rows of a table as dicts; shuffled by seed, then dealt out across DataLoader workers."""
+
+    def __init__(self, table: pa.Table, *, shuffle: bool, seed: int):
+        self.table = table
+        self.shuffle = shuffle
+        self.seed = seed
+
+    def __iter__(self) -> Iterator[dict[str, Any]]:
+        order = np.arange(self.table.num_rows)
+        if self.shuffle:
+            order = np.random.default_rng(self.seed).permutation(order)
+        info = get_worker_info()
+        if info is not None:
+            order = order[info.id :: info.num_workers]
+        for start in range(0, len(order), 256):
+            chunk = self.table.take(pa.array(order[start : start + 256])).to_pylist()
+            for row in chunk:
+                row["image"] = decode_image(row["image"])
+                yield row
+
+
+def decode_image(value: Any) -> np.ndarray:
+    """JPEG bytes or an array-like -> uint8 H x W x 3."""
+    if isinstance(value, bytes | bytearray | memoryview):
+        import simplejpeg
+
+        return simplejpeg.decode_jpeg(bytes(value), colorspace="RGB")
+    arr = np.asarray(value, dtype=np.uint8)
+    if arr.ndim == 2:
+        arr = np.repeat(arr[:, :, None], 3, axis=2)
+    return arr
+
+
+class DatasetSource(CropSource):
+    """A ciskit dataset folder and one of its splits, read through ``dataset.CropStream``."""
+
+    def __init__(self, root: str | Path, split: str):
+        import dataset
+
+        self.root = Path(root)
+        self.split = split
+        self.name = f"{self.root.name}:{split}"
+        if not self.root.is_dir():
+            raise TrainingError(f"{self.root}: dataset folder not found")
+        if split not in dataset.list_splits(self.root):
+            raise TrainingError(
+                f"{self.root}: no split {split!r}; splits are {dataset.list_splits(self.root)} "
+                "(make one with `ciskit dataset split`)"
+            )
+        self._dataset = dataset
+
+    def labels(self, side: str) -> pa.Table:
+        _check_side(side)
+        ds = self._dataset.open_dataset(self.root)
+        cols = [*LABEL_COLUMNS, "valid"]
+        table = ds.table(columns=cols)
+        table = table.filter(pc.equal(table.column("valid"), True))
+        split = self._dataset.read_split(self.root, self.split)
+        takes = split.filter(pc.equal(split.column("side"), side)).column("take_id")
+        table = table.filter(pc.is_in(table.column("take_id"), value_set=takes))
+        return table.select(list(LABEL_COLUMNS))
+
+    def stream(self, side: str, *, shuffle: bool, seed: int) -> IterableDataset:
+        _check_side(side)
+        return self._dataset.CropStream(
+            self.root,
+            split=self.split,
+            side=side,
+            valid_only=True,
+            columns=[*LABEL_COLUMNS],
+            shuffle=shuffle,
+            seed=seed,
+        )
+
+
+def _check_side(side: str) -> None:
+    if side not in SIDES:
+        raise TrainingError(f"split side must be one of {SIDES}, found {side!r}")
+
+
+class Prepare:
+    """Row dict -> model inputs: resized normalised image, standardised highlight size and targets."""
+
+    def __init__(self, input_px: int, norm: Normalisation):
+        self.input_px = input_px
+        self.norm = norm
+
+    def __call__(self, row: dict[str, Any]) -> dict[str, Any]:
+        img = decode_image(row["image"]) if not isinstance(row["image"], np.ndarray) else row["image"]
+        if img.ndim == 2:
+            img = np.repeat(img[:, :, None], 3, axis=2)
+        if img.shape[0] != self.input_px or img.shape[1] != self.input_px:
+            # INTER_AREA: a small bright spot keeps its energy when shrunk instead of flickering away.
+            img = cv2.resize(img, (self.input_px, self.input_px), interpolation=cv2.INTER_AREA)
+        x = (img.astype(np.float32) / 255.0 - IMAGE_MEAN) / IMAGE_STD
+        truth = np.array([num(row[c]) for c in TARGETS])
+        aux = np.array([num(row[c]) for c in AUX])
+        out: dict[str, Any] = {
+            "image": torch.from_numpy(np.ascontiguousarray(x.transpose(2, 0, 1))),
+            "aux": torch.from_numpy(self.norm.encode_aux(aux).astype(np.float32)),
+            "target": torch.from_numpy(self.norm.encode_targets(truth).astype(np.float32)),
+            "truth": torch.from_numpy(truth),
+            "highlight": torch.from_numpy(aux),
+            "spot": torch.from_numpy(spot_matrix({c: [row[c]] for c in SPOT})[0]),
+        }
+        for k in KEYS:
+            out[k] = row[k]
+        return out
+
+
+class _Prepared(IterableDataset):
+    """Applies :class:`Prepare` inside the workers and keeps every ``frame_stride``-th frame."""
+
+    def __init__(self, inner: IterableDataset, prepare: Prepare, frame_stride: int):
+        self.inner = inner
+        self.prepare = prepare
+        self.frame_stride = frame_stride
+
+    def __iter__(self) -> Iterator[dict[str, Any]]:
+        for row in self.inner:
+            if self.frame_stride > 1 and int(row["frame_index"]) % self.frame_stride:
+                continue
+            yield self.prepare(row)
+
+
+def make_loader(
+    source: CropSource,
+    side: str,
+    config: TrainConfig,
+    norm: Normalisation,
+    *,
+    shuffle: bool,
+    epoch: int = 0,
+    frame_stride: int = 1,
+    pin_memory: bool = False,
+) -> DataLoader:
+    """Batches of dicts: image (N, 3, P, P), aux (N, 2), target (N, 5), truth (N, 5), highlight (N, 2) in
+    metres, spot (N, 5), and the key columns as lists.
+
+    The shuffle order depends only on (seed, epoch), so a resumed run sees the same batches.
+    """
+    seed = config.seed * 1000 + epoch
+    stream = _Prepared(
+        source.stream(side, shuffle=shuffle, seed=seed), Prepare(config.input_px, norm), frame_stride
+    )
+    return DataLoader(
+        stream,
+        batch_size=config.batch_size,
+        num_workers=config.num_workers,
+        pin_memory=pin_memory,
+        persistent_workers=False,
+    )
+
+
+def count_rows(labels: pa.Table, frame_stride: int) -> int:
+    """How many rows a loader yields with this frame stride (for progress bars)."""
+    if frame_stride <= 1:
+        return labels.num_rows
+    fi = labels.column("frame_index").to_numpy()
+    return int(np.count_nonzero(fi % frame_stride == 0))
