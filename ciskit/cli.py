@@ -18,6 +18,7 @@ COMMAND_MODULES = [
     "protocol",
     "label",
     "report",
+    "train",  # train and evaluate
     "inspect",
 ]
 
