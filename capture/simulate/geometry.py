@@ -271,7 +271,8 @@ def eye_target_path(
         current = nxt
     # Drift: a random walk low-passed over about half a second, about 0.3 degrees in size.
     walk = np.cumsum(rng.normal(0.0, 1.0, size=(n_frames, 2)), axis=0)
-    kernel = np.ones(max(1, int(fps / 2))) / max(1, int(fps / 2))
+    width = max(1, min(n_frames, int(fps / 2)))  # "same" convolution needs the kernel no longer than the walk
+    kernel = np.ones(width) / width
     drift = np.stack([np.convolve(walk[:, i], kernel, mode="same") for i in range(2)], axis=1)
     drift -= drift.mean(axis=0)
     scale = float(np.abs(drift).max())

@@ -153,6 +153,13 @@ def test_eye_target_path_wanders_smoothly_near_the_phone():
     assert (steps > 1.0).sum() >= 5
 
 
+@pytest.mark.parametrize("n_frames", [1, 5, 29, 31])
+def test_short_target_paths_have_the_asked_length(n_frames: int):
+    pose = SubjectPose(0.0, 2.0, 1.7, 0, 0)
+    path = eye_target_path(pose, selfie_phone_pose(pose), n_frames, np.random.default_rng(0))
+    assert path.shape == (n_frames, 3) and np.isfinite(path).all()
+
+
 def test_a_crop_pastes_into_the_frame_at_the_projected_eye():
     pose = SubjectPose(0.2, 2.0, 1.7, 10, 5)
     phone = selfie_phone_pose(pose, np.random.default_rng(0))
