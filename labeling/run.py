@@ -15,6 +15,7 @@ import logging
 import struct
 import time
 from collections.abc import Mapping
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -112,6 +113,15 @@ def label_take(
     return out, table.num_rows, int(validity.valid.sum())
 
 
+def _label_job_safe(job: tuple[Any, ...]) -> tuple[int, int, str | None]:
+    """One :func:`label_take` call (also in a worker process): (rows, valid rows, error or None)."""
+    try:
+        _, n, nv = label_take(*job)
+    except (LabelingError, OSError, pa.ArrowInvalid) as exc:
+        return 0, 0, str(exc)
+    return n, nv, None
+
+
 def label_work_dir(
     work_dir: Path | str,
     protocol: Protocol | None = None,
@@ -119,31 +129,37 @@ def label_work_dir(
     *,
     force: bool = False,
     progress: bool = False,
+    workers: int = 1,
 ) -> LabelRunSummary:
     """Label every ingested ok take of ``work_dir``; skip current ones unless ``force``.
 
     ``protocol``: use this one for every take instead of the one named in each take row. ``overrides``:
-    threshold values replacing the protocol's. A take that fails is reported in the summary and the run
-    goes on; label files of takes that are no longer ingested ok are removed.
+    threshold values replacing the protocol's. ``workers`` > 1 labels takes in that many processes. A
+    take that fails is reported in the summary (its old labels are removed) and the run goes on; label
+    files of takes that are no longer ingested ok are removed.
     """
     work = Path(work_dir)
     if not (work / "ingest").is_dir():
         raise LabelingError(f"{work}: not a work dir (no ingest/ folder); run `ciskit ingest` first")
+    if workers < 1:
+        raise LabelingError(f"workers must be at least 1, found {workers}")
     t0 = time.perf_counter()
     takes = source.read_takes(work)
     shards = {(s, t): p for s, t, p in source.crop_shards(work)}
     protocols = ProtocolCache(protocol)
     thresholds_by_ref: dict[str, Thresholds] = {}
     ok_rows = [r for r in takes.to_pylist() if r["status"] == "ok"]
-    labelled = skipped = rows = rows_valid = 0
+    skipped = rows = rows_valid = 0
     failed: list[tuple[str, str]] = []
     keep: set[tuple[str, str]] = set()
+    jobs: list[tuple[tuple[str, str], tuple[Any, ...]]] = []
 
-    bar: Any = None
-    if progress:
-        from tqdm import tqdm
+    def fail(key: tuple[str, str], exc: BaseException) -> None:
+        log.error("labelling take %s/%s failed: %s", *key, exc)
+        failed.append((key[1], str(exc)))
+        with contextlib.suppress(FileNotFoundError):
+            labels_path(work, *key).unlink()  # labels of an older ingest must not pass for current
 
-        bar = tqdm(total=len(ok_rows), unit="take", desc="label")
     for take in ok_rows:
         key = (str(take["session_id"]), str(take["take_id"]))
         keep.add(key)
@@ -163,21 +179,42 @@ def label_work_dir(
                 "protocol": proto.ref,
                 "protocol_sha256": proto.sha256,
             }
-            out = labels_path(work, *key)
-            if not force and out.is_file() and read_provenance(out) == prov:
-                skipped += 1
+        except (LabelingError, OSError) as exc:
+            fail(key, exc)
+            continue
+        out = labels_path(work, *key)
+        if not force and out.is_file() and read_provenance(out) == prov:
+            skipped += 1
+        else:
+            jobs.append((key, (work, take, crop_path, proto, thr, prov)))
+
+    bar: Any = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(jobs), unit="take", desc="label")
+    labelled = 0
+    pool = ProcessPoolExecutor(max_workers=workers) if workers > 1 and len(jobs) > 1 else None
+    try:
+        results = (
+            pool.map(_label_job_safe, [j for _, j in jobs], chunksize=8)
+            if pool
+            else map(_label_job_safe, [j for _, j in jobs])
+        )
+        for (key, _), (n, nv, err) in zip(jobs, results):
+            if err is not None:
+                fail(key, LabelingError(err))
             else:
-                _, n, nv = label_take(work, take, crop_path, proto, thr, prov)
                 labelled += 1
                 rows += n
                 rows_valid += nv
-        except (LabelingError, OSError, pa.ArrowInvalid) as exc:
-            log.error("labelling take %s/%s failed: %s", *key, exc)
-            failed.append((key[1], str(exc)))
+            if bar is not None:
+                bar.update(1)
+    finally:
+        if pool is not None:
+            pool.shutdown()
         if bar is not None:
-            bar.update(1)
-    if bar is not None:
-        bar.close()
+            bar.close()
 
     removed = 0
     for s, t, path in label_shards(work):

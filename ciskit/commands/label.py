@@ -36,6 +36,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="fit thresholds to hand labels (crop_id,verdict) first, print precision/recall, then label",
     )
     p.add_argument("--force", action="store_true", help="relabel every take, current or not")
+    p.add_argument("--workers", type=int, default=1, help="label takes in this many processes (default 1)")
     p.add_argument("--progress", action="store_true", help="show a progress bar")
     p.set_defaults(handler=_label)
 
@@ -54,6 +55,8 @@ def _label(args: argparse.Namespace) -> int:
         out = labels_root(args.work_dir) / "_calibration.json"
         doc = {"hand_labels": str(args.calibrate), "overrides": overrides, "crops": cal.crops}
         write_text_atomic(out, json.dumps(doc, indent=2, sort_keys=True))
-    summary = label_work_dir(args.work_dir, proto, overrides, force=args.force, progress=args.progress)
+    summary = label_work_dir(
+        args.work_dir, proto, overrides, force=args.force, progress=args.progress, workers=args.workers
+    )
     print("\n".join(summary.lines()))
     return 1 if summary.failed else 0

@@ -108,10 +108,11 @@ def test_labels_of_takes_no_longer_ok_are_removed(work):
 
 @pytest.mark.expected_errors
 def test_a_broken_shard_fails_its_take_not_the_run(work):
+    label_work_dir(work)  # its labels from the older, good shard must not survive as current
     (work / "ingest" / "crops" / "S01-D2" / f"{T2}.parquet").write_bytes(b"not parquet at all")
     summary = label_work_dir(work)
     assert [t for t, _ in summary.failed] == [T2] and "Parquet" in summary.failed[0][1]
-    assert summary.labelled == 2
+    assert summary.labelled == 0 and summary.skipped == 2
     assert T2 not in {t for _, t, _ in label_shards(work)}
 
 
@@ -123,3 +124,14 @@ def test_not_a_work_dir(tmp_path):
 def test_read_labels_unknown_column(work):
     with pytest.raises(LabelingError, match="nope"):
         read_labels(work, columns=["nope"])
+
+
+def test_worker_processes_write_the_same_labels(work, tmp_path):
+    import shutil
+
+    other = tmp_path / "copy"
+    shutil.copytree(work, other)
+    a = label_work_dir(work)
+    b = label_work_dir(other, workers=2)
+    assert (a.labelled, a.rows, a.rows_valid) == (b.labelled, b.rows, b.rows_valid)
+    assert read_labels(work).equals(read_labels(other))
