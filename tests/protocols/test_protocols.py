@@ -167,3 +167,22 @@ def test_unparseable_and_unknown_protocols(tmp_path):
         load_protocol("no-such-protocol")
     with pytest.raises(ProtocolError, match="expected a mapping"):
         parse_protocol([1, 2], source="list.yaml")
+
+
+def test_atomic_writes_leave_no_temp_files_and_normal_permissions(tmp_path):
+    import os
+    import stat
+
+    from protocols import atomic_path, write_text_atomic
+
+    target = tmp_path / "out" / "a.txt"
+    write_text_atomic(target, "hello")
+    assert target.read_text() == "hello"
+    mask = os.umask(0)
+    os.umask(mask)
+    assert stat.S_IMODE(target.stat().st_mode) == 0o666 & ~mask
+    with pytest.raises(RuntimeError), atomic_path(target) as tmp:
+        tmp.write_text("half")
+        raise RuntimeError("crash mid-write")
+    assert target.read_text() == "hello"  # the old file survives a crash
+    assert sorted(p.name for p in target.parent.iterdir()) == ["a.txt"]
