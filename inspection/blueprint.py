@@ -15,6 +15,8 @@ from inspection.room import ROOM, WALL_HEIGHT_M
 from inspection.take import take_root
 from protocols import Protocol
 
+EYES = ("left", "right")
+
 
 def room_view(protocol: Protocol, field: str, *, name: str = "Room (metres, world frame)") -> rrb.View:
     """The room from behind the grid, above head height, looking at the highlight wall."""
@@ -53,11 +55,22 @@ def take_views(take_id: str) -> rrb.Container:
             ),
             column_shares=[3, 1],
         ),
-        rrb.TimeSeriesView(
-            origin=f"{base}/validity",
-            name="Validity (1 = valid) and reason scores",
-            axis_y=rrb.ScalarAxis(range=(-0.05, 1.05)),
-            plot_legend=rrb.PlotLegend(corner="LeftTop", visible=True),
+        rrb.Horizontal(
+            rrb.TimeSeriesView(
+                origin=f"{base}/validity",
+                contents=[f"+ $origin/{eye}/valid" for eye in EYES],
+                name="Valid (1) or not (0), per eye",
+                axis_y=rrb.ScalarAxis(range=(-0.05, 1.05)),
+                plot_legend=rrb.PlotLegend(corner="RightBottom", visible=True),
+            ),
+            rrb.TimeSeriesView(
+                origin=f"{base}/validity",
+                contents=["+ $origin/**", *[f"- $origin/{eye}/valid" for eye in EYES]],
+                name="Reason scores (higher: more clearly the problem)",
+                axis_y=rrb.ScalarAxis(range=(-0.05, 1.05)),
+                plot_legend=rrb.PlotLegend(corner="LeftTop", visible=True),
+            ),
+            column_shares=[1, 2],
         ),
         rrb.Horizontal(
             rrb.TextLogView(origin=f"{base}/reasons", name="Why frames are invalid"),

@@ -38,6 +38,23 @@ MEASURES = ("sharpness", "openness", "spot_area_px", "mean_luma")
 CIRCLE_SEGMENTS = 40
 
 
+def _palette(i: int) -> tuple[int, int, int]:
+    """Distinct colours for the reason scores (matplotlib's tab10)."""
+    tab10 = [
+        (31, 119, 180),
+        (255, 127, 14),
+        (44, 160, 44),
+        (214, 39, 40),
+        (148, 103, 189),
+        (140, 86, 75),
+        (227, 119, 194),
+        (127, 127, 127),
+        (188, 189, 34),
+        (23, 190, 207),
+    ]
+    return tab10[i % len(tab10)]
+
+
 def take_root(take_id: str, root: str = TAKES) -> str:
     """Entity path of a take (take ids carry '+', which entity paths must escape)."""
     return f"{root}/{rr.escape_entity_path_part(take_id)}"
@@ -291,6 +308,15 @@ def log_validity(
         for name in score_names:
             series[name.removeprefix("score_")] = np.asarray(
                 [v if v is not None else np.nan for v in _column(sub, name)], dtype=np.float64
+            )
+        for k, name in enumerate(series):
+            colour = EYE_COLOURS.get(str(eye), (255, 255, 255)) if name == "valid" else _palette(k - 1)
+            rec.log(
+                f"{base}/validity/{eye}/{name}",
+                rr.SeriesLines(
+                    colors=[colour], names=[f"{eye} {name}"], widths=[2.0 if name == "valid" else 1.0]
+                ),
+                static=True,
             )
         for part in _batches(len(frames), options.batch_rows):
             idx = _indexes(frames[part], times[part])

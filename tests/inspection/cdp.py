@@ -16,6 +16,7 @@ import shutil
 import subprocess
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -73,8 +74,22 @@ class _Pipe:
         raise TimeoutError(method)
 
 
-def screenshot(url: str, out: Path, *, wait_s: float = 60, width: int = 1600, height: int = 1000) -> Path:
-    """Open ``url`` in headless Chromium, wait ``wait_s`` wall-clock seconds, save a PNG to ``out``."""
+def screenshot(
+    url: str,
+    out: Path,
+    *,
+    wait_s: float = 60,
+    width: int = 1600,
+    height: int = 1000,
+    ready: Callable[[Path], bool] | None = None,
+    every_s: float = 10,
+    timeout_s: float = 240,
+) -> Path:
+    """Open ``url`` in headless Chromium, wait ``wait_s`` wall-clock seconds, save a PNG to ``out``.
+
+    With ``ready``, keep capturing every ``every_s`` seconds after that until ``ready(out)`` is true or
+    ``timeout_s`` has passed since navigation; the last capture stays in ``out``.
+    """
     exe = chromium_binary()
     if exe is None:
         raise FileNotFoundError("chromium is not installed")
@@ -111,10 +126,15 @@ def screenshot(url: str, out: Path, *, wait_s: float = 60, width: int = 1600, he
                 session,
             )
             pipe.call("Page.navigate", {"url": url}, session)
+            start = time.monotonic()
             time.sleep(wait_s)
-            shot = pipe.call("Page.captureScreenshot", {"format": "png"}, session, timeout_s=120)
             out.parent.mkdir(parents=True, exist_ok=True)
-            out.write_bytes(base64.b64decode(shot["data"]))
+            while True:
+                shot = pipe.call("Page.captureScreenshot", {"format": "png"}, session, timeout_s=120)
+                out.write_bytes(base64.b64decode(shot["data"]))
+                if ready is None or ready(out) or time.monotonic() - start > timeout_s:
+                    break
+                time.sleep(every_s)
         finally:
             with contextlib.suppress(RuntimeError, TimeoutError, OSError):
                 pipe.call("Browser.close", timeout_s=10)

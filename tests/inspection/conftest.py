@@ -31,7 +31,7 @@ CROP_PX = 64
 
 
 def write_video(path: Path, frames: int = FRAMES, width: int = W, height: int = H, fps: int = 30) -> None:
-    """A real H.264 clip: a moving gradient with the frame number as its brightness ramp."""
+    """A real H.264 clip: a grey gradient that moves a little with each frame."""
     path.parent.mkdir(parents=True, exist_ok=True)
     with av.open(str(path), "w") as out:
         stream = out.add_stream("libx264", rate=fps)
@@ -39,7 +39,9 @@ def write_video(path: Path, frames: int = FRAMES, width: int = W, height: int = 
         stream.options = {"preset": "ultrafast"}
         yy, xx = np.mgrid[0:height, 0:width]
         for i in range(frames):
-            img = np.stack([(xx + 7 * i) % 256, (yy * 2) % 256, np.full_like(xx, 20 * i % 256)], -1)
+            # Grey only: the colours in a screenshot then come from the overlays, not the video.
+            grey = (xx * 200 // width + yy * 40 // height + 3 * i) % 256
+            img = np.stack([grey, grey, grey], -1)
             frame = av.VideoFrame.from_ndarray(img.astype(np.uint8), format="rgb24")
             for packet in stream.encode(frame):
                 out.mux(packet)

@@ -116,10 +116,12 @@ def test_validity_series_and_reasons_equal_the_labels(recorded: tuple[Fixture, P
     invalid_frames = set()
     for eye in ("left", "right"):
         sub = labels.filter(pc.equal(labels.column("eye"), eye)).sort_by("frame_index")
-        rows = read_rrd_rows(out, f"takes/{esc(tid)}/validity/{eye}/valid")
+        rows = [r for r in read_rrd_rows(out, f"takes/{esc(tid)}/validity/{eye}/valid") if "frame" in r]
         assert [r["frame"] for r in rows] == sub.column("frame_index").to_pylist()
         assert [r["Scalars:scalars"][0] for r in rows] == [float(v) for v in sub.column("valid").to_pylist()]
-        scores = read_rrd_rows(out, f"takes/{esc(tid)}/validity/{eye}/eye_closed")
+        scores = [
+            r for r in read_rrd_rows(out, f"takes/{esc(tid)}/validity/{eye}/eye_closed") if "frame" in r
+        ]
         np.testing.assert_allclose(
             [r["Scalars:scalars"][0] for r in scores], sub.column("score_eye_closed").to_pylist(), rtol=1e-6
         )
