@@ -12,7 +12,7 @@ fed by two measurements (blur: sharpness and motion blur) takes the larger score
 exactly when its score exceeds 0.5, and scores of different reasons are comparable.
 
 Reasons name root causes. A crop without a face cannot show an eye; an eye out of frame has no crop to
-measure; a closed eye hides its spot. Those consequences (:data:`MASKS`) are not listed as reasons of
+measure; a closed eye hides its spot (and its sharpness is the lid's). Those consequences (:data:`MASKS`) are not listed as reasons of
 their own, though their scores are kept, so a filter can still be re-derived from the scores.
 
 Everything is vectorised over the rows of an Arrow table or a mapping of numpy arrays; one crop's
@@ -55,7 +55,8 @@ MASKS: dict[str, tuple[str, ...]] = {
     "eye_out_of_frame": tuple(
         r for r in REASONS if r not in ("no_face", "eye_out_of_frame", "phone_pose_unknown")
     ),
-    "eye_closed": ("spot_missing", "spot_occluded"),
+    # A closed eye shows no cornea: its spot is hidden and its sharpness is the moving lid's, not the eye's.
+    "eye_closed": ("spot_missing", "spot_occluded", "motion_blur"),
 }
 
 # Crop measurements the scores read (CROP_SCHEMA names); the take's phone_pose_ok joins them per row.

@@ -8,6 +8,7 @@ import pytest
 
 from capture.records import CROP_SCHEMA
 from labeling import REASONS, LabelingError, parse_overrides, score_crops, thresholds_from_protocol
+from labeling.validity import MASKS
 from protocols import load_protocol
 from tests.labeling.conftest import GOOD, crop_rows
 
@@ -20,6 +21,7 @@ CASES = [
     ({"openness": 0.1}, ["eye_closed"]),
     # a closed eye hides its spot: the spot reasons follow from it and are not listed
     ({"openness": 0.05, "spot_present": False, "spot_area_px": 0.0}, ["eye_closed"]),
+    ({"openness": 0.05, "sharpness": 0.1, "motion_blur": 0.9}, ["eye_closed"]),
     ({"spot_present": False, "spot_area_px": None}, ["spot_missing"]),
     ({"spot_area_px": 2.0}, ["spot_missing"]),
     ({"spot_under_lid": 0.5}, ["spot_occluded"]),
@@ -41,9 +43,9 @@ def test_reasons_per_case(over, reasons):
     assert bool(v.valid[0]) == (not reasons)
     for r in reasons:  # a reason is set exactly when its score passes 0.5
         assert v.scores[r][0] > 0.5
-    for r in set(REASONS) - set(reasons) - {"spot_missing", "spot_occluded", "eye_out_of_frame"}:
-        if not {"no_face", "eye_out_of_frame"} & set(reasons):
-            assert v.scores[r][0] <= 0.5, r
+    hidden = {h for r in reasons for h in MASKS.get(r, ())}  # consequences keep their scores, unlisted
+    for r in set(REASONS) - set(reasons) - hidden:
+        assert v.scores[r][0] <= 0.5, r
 
 
 def test_table_and_dict_inputs_agree_and_scores_are_monotone():
