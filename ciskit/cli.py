@@ -16,8 +16,12 @@ from collections.abc import Sequence
 # Order is the order of the pipeline, which is also the order of `ciskit --help`.
 COMMAND_MODULES = [
     "protocol",
+    "simulate",
+    "calibrate",
+    "ingest",
     "label",
     "report",
+    "dataset",
     "train",  # train and evaluate
     "inspect",
 ]
