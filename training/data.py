@@ -85,10 +85,17 @@ class CropSource:
     name = "crops"
 
     def labels(self, side: str) -> pa.Table:
+        """The side's valid rows, LABEL_COLUMNS only."""
         raise NotImplementedError
 
-    def stream(self, side: str, *, shuffle: bool, seed: int) -> IterableDataset:
+    def stream(self, side: str, *, shuffle: bool, seed: int, epoch: int = 0) -> IterableDataset:
+        """Row dicts (``image`` uint8 H x W x 3 plus LABEL_COLUMNS); the order depends on (seed, epoch) only."""
         raise NotImplementedError
+
+    @property
+    def pose_region(self) -> tuple[int, int] | None:
+        """The protocol's pose region where the source knows it (else the metrics read it off the data)."""
+        return None
 
 
 class TableSource(CropSource):
@@ -116,14 +123,14 @@ class TableSource(CropSource):
     def labels(self, side: str) -> pa.Table:
         return self._rows(side).select(list(LABEL_COLUMNS))
 
-    def stream(self, side: str, *, shuffle: bool, seed: int) -> IterableDataset:
-        return _TableStream(self._rows(side), shuffle=shuffle, seed=seed)
+    def stream(self, side: str, *, shuffle: bool, seed: int, epoch: int = 0) -> IterableDataset:
+        return _TableStream(self._rows(side), shuffle=shuffle, seed=[seed, epoch])
 
 
 class _TableStream(IterableDataset):
     """Rows of a table as dicts; shuffled by seed, then dealt out across DataLoader workers."""
 
-    def __init__(self, table: pa.Table, *, shuffle: bool, seed: int):
+    def __init__(self, table: pa.Table, *, shuffle: bool, seed: list[int]):
         self.table = table
         self.shuffle = shuffle
         self.seed = seed
@@ -163,37 +170,47 @@ class DatasetSource(CropSource):
         self.root = Path(root)
         self.split = split
         self.name = f"{self.root.name}:{split}"
-        if not self.root.is_dir():
-            raise TrainingError(f"{self.root}: dataset folder not found")
-        if split not in dataset.list_splits(self.root):
+        if not (self.root / "meta" / "info.json").is_file():
             raise TrainingError(
-                f"{self.root}: no split {split!r}; splits are {dataset.list_splits(self.root)} "
-                "(make one with `ciskit dataset split`)"
+                f"{self.root}: not a ciskit dataset (no meta/info.json; `ciskit dataset build`)"
             )
         self._dataset = dataset
+        self._ds = dataset.open_dataset(self.root)
+        splits = dataset.list_splits(self.root)
+        if split not in splits:
+            raise TrainingError(
+                f"{self.root}: no split {split!r}; splits are {splits} (make one with `ciskit dataset split`)"
+            )
 
     def labels(self, side: str) -> pa.Table:
         _check_side(side)
-        ds = self._dataset.open_dataset(self.root)
-        cols = [*LABEL_COLUMNS, "valid"]
-        table = ds.table(columns=cols)
+        table = self._ds.table(columns=[*LABEL_COLUMNS, "take_uid", "valid"])
         table = table.filter(pc.equal(table.column("valid"), True))
-        split = self._dataset.read_split(self.root, self.split)
-        takes = split.filter(pc.equal(split.column("side"), side)).column("take_id")
-        table = table.filter(pc.is_in(table.column("take_id"), value_set=takes))
+        split = self._dataset.read_split(self._ds, self.split)
+        # take_uid (session/take), not take_id: every subject records the same take ids
+        uids = split.filter(pc.equal(split.column("side"), side)).column("take_uid")
+        table = table.filter(pc.is_in(table.column("take_uid"), value_set=uids.combine_chunks()))
         return table.select(list(LABEL_COLUMNS))
 
-    def stream(self, side: str, *, shuffle: bool, seed: int) -> IterableDataset:
+    def stream(self, side: str, *, shuffle: bool, seed: int, epoch: int = 0) -> IterableDataset:
         _check_side(side)
-        return self._dataset.CropStream(
+        stream = self._dataset.CropStream(
             self.root,
             split=self.split,
             side=side,
             valid_only=True,
-            columns=[*LABEL_COLUMNS],
+            columns=list(LABEL_COLUMNS),
             shuffle=shuffle,
             seed=seed,
         )
+        stream.set_epoch(epoch)
+        return stream
+
+    @property
+    def pose_region(self) -> tuple[int, int] | None:
+        runs = (self._ds.info.get("protocol") or {}).get("runs") or {}
+        region = runs.get("pose_region")
+        return (int(region[0]), int(region[1])) if region else None
 
 
 def _check_side(side: str) -> None:

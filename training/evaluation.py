@@ -95,7 +95,7 @@ def evaluate_run(
     out_dir.mkdir(parents=True, exist_ok=True)
     pred_path = out_dir / "predictions.parquet"
     write_predictions(table, pred_path)
-    metrics = evaluate_predictions(table.to_pandas(), list(preds))
+    metrics = evaluate_predictions(table.to_pandas(), list(preds), pose_region=source.pose_region)
     metrics["run"] = {
         "run": str(run),
         "source": source.name,
