@@ -12,10 +12,11 @@ the bands are printed with the table:
 * motion_blur: positive inside an injected blur at least BLUR_MIN_RADII iris radii long; negative outside
   any blur.
 * eye_closed: positive when the truth openness is below OPEN_POS, negative above OPEN_NEG.
-* spot_occluded: positive when at least OCC_POS of the spot is hidden, negative under OCC_NEG; frames
-  where the eye is not clearly open or the spot is gone are left to eye_closed / spot_missing.
-* spot_missing: positive when the visible spot is under MISSING_POS of the unoccluded one (or none at
-  all), negative over MISSING_NEG; only on clearly open eyes.
+* spot_occluded: positive when OCC_POS..MISSING_OCC of the spot is hidden (lids, lashes, hair), negative
+  under OCC_NEG; only on clearly open eyes (a closed eye is eye_closed's).
+* spot_missing: positive when at least MISSING_OCC of the spot is hidden, or the whole spot is smaller than
+  SPOT_MIN_FRAME_PX frame pixels; negative when under half is hidden and it is at least twice that size;
+  only on clearly open eyes.
 * eye_out_of_frame: positive when the truth says the eye is out of frame.
 * the others (no_face, exposure, phone pose) have no injected positives here: their false positives count.
 
@@ -47,7 +48,8 @@ from labeling import REASONS, label_work_dir, read_labels  # noqa: E402
 BLUR_MIN_RADII = 0.3
 OPEN_POS, OPEN_NEG = 0.2, 0.5
 OCC_POS, OCC_NEG = 0.35, 0.15
-MISSING_POS, MISSING_NEG = 0.05, 0.5
+MISSING_OCC, MISSING_NEG_OCC = 0.95, 0.5
+SPOT_MIN_FRAME_PX = 1.0
 
 
 @dataclass
@@ -80,10 +82,11 @@ def truth_classes(t: dict[str, np.ndarray]) -> dict[str, tuple[np.ndarray, np.nd
     in_frame = t["eye_in_frame"]
     openness = t["openness"]
     is_open = (openness > OPEN_NEG) & in_frame
-    unocc = t["spot_area_unoccluded_px"]
-    visible = np.where(unocc > 0, t["spot_area_px"] / np.maximum(unocc, 1e-9), 0.0)
     occ = t["occluded_fraction"]
+    whole = t["spot_area_unoccluded_px"]
     blur_radii = t["blur_length_px"] / np.maximum(t["iris_radius_px"], 1e-9)
+    missing = (occ >= MISSING_OCC) | (whole < SPOT_MIN_FRAME_PX)
+    present = (occ < MISSING_NEG_OCC) & (whole >= 2 * SPOT_MIN_FRAME_PX)
     none = np.zeros(n, bool)
     out = {
         "motion_blur": (
@@ -91,11 +94,8 @@ def truth_classes(t: dict[str, np.ndarray]) -> dict[str, tuple[np.ndarray, np.nd
             ~t["motion_blur"] & in_frame,
         ),
         "eye_closed": ((openness < OPEN_POS) & in_frame, is_open),
-        "spot_occluded": (
-            is_open & (occ >= OCC_POS) & (visible >= MISSING_NEG),
-            is_open & (occ < OCC_NEG) & (visible >= MISSING_NEG),
-        ),
-        "spot_missing": (is_open & (visible < MISSING_POS), is_open & (visible >= MISSING_NEG)),
+        "spot_occluded": (is_open & (occ >= OCC_POS) & ~missing, is_open & (occ < OCC_NEG) & present),
+        "spot_missing": (is_open & missing, is_open & present),
         "eye_out_of_frame": (~in_frame, in_frame),
     }
     for r in REASONS:
@@ -136,11 +136,11 @@ def simulate_and_label(seed: int, root: Path, args: argparse.Namespace) -> tuple
         )
         if rc != 0:
             raise SystemExit(f"simulate seed {seed} failed ({rc})")
-        sessions = sorted(p for p in sim.iterdir() if (p / "session.yaml").is_file())
-        for session in sessions:
-            rc = ciskit(["ingest", str(session), "--out", str(work)])
-            if rc not in (0, 1):
-                raise SystemExit(f"ingest {session} failed ({rc})")
+        sessions = [str(p) for p in sorted(sim.iterdir()) if (p / "session.yaml").is_file()]
+        # small, short videos break the protocol's size and length on purpose: --lenient keeps them
+        rc = ciskit(["ingest", *sessions, "--out", str(work), "--lenient"])
+        if rc not in (0, 1):
+            raise SystemExit(f"ingest of seed {seed} failed ({rc})")
     summary = label_work_dir(work)
     if summary.failed:
         raise SystemExit(f"labelling failed: {summary.failed}")
@@ -222,7 +222,8 @@ def main(argv: list[str] | None = None) -> int:
     )
     print(
         f"truth bands: blur >= {BLUR_MIN_RADII} iris radii; eye closed openness < {OPEN_POS} (open > {OPEN_NEG}); "
-        f"occluded >= {OCC_POS} (clear < {OCC_NEG}); spot missing visible < {MISSING_POS} (present >= {MISSING_NEG})"
+        f"occluded >= {OCC_POS} (clear < {OCC_NEG}); spot missing when >= {MISSING_OCC} hidden or under "
+        f"{SPOT_MIN_FRAME_PX} frame px (present: < {MISSING_NEG_OCC} hidden)"
     )
     pooled = {r: Counts() for r in REASONS}
     with tempfile.TemporaryDirectory(prefix="validity-eval-") as tmp:
