@@ -93,7 +93,9 @@ CROP_SCHEMA = pa.schema(
     ]
 )
 
-# One row per failed take (or failed session): what failed and why; the run goes on.
+# One row per problem of a take (or of a session): what went wrong, where and why; the run goes on.
+# ``fatal`` True: the take (or session) failed because of it. False: the take is kept and the row is a
+# warning, e.g. a photo without a tag (the take's phone pose is unknown) or a probe check under --lenient.
 ERROR_SCHEMA = pa.schema(
     [
         pa.field("session", pa.string(), nullable=False),
@@ -102,6 +104,7 @@ ERROR_SCHEMA = pa.schema(
         pa.field("path", pa.string()),
         pa.field("reason", pa.string(), nullable=False),
         pa.field("message", pa.string(), nullable=False),
+        pa.field("fatal", pa.bool_(), nullable=False),
         pa.field("time_utc", pa.string(), nullable=False),
     ]
 )
@@ -110,3 +113,49 @@ ERROR_SCHEMA = pa.schema(
 # millimetres whatever the camera distance.
 CROP_IRIS_RADII = 2.6
 LIMBUS_RADIUS_MM = 5.5
+
+
+class CaptureError(Exception):
+    """A capture input or step failed; ``stage`` and ``reason`` are the short codes of the errors table.
+
+    The message names the file and the problem; the CLI prints it, ingest records it and goes on.
+    """
+
+    stage = "capture"
+
+    def __init__(self, message: str, *, reason: str, path: str | None = None, stage: str | None = None):
+        super().__init__(message)
+        self.reason = reason
+        self.path = path
+        if stage is not None:
+            self.stage = stage
+
+
+class ProbeError(CaptureError):
+    """The video is missing, unreadable, or breaks the protocol (too short, wrong rate or size)."""
+
+    stage = "probe"
+
+
+class DecodeError(CaptureError):
+    """Decoding stopped early or failed (a truncated or corrupt video)."""
+
+    stage = "decode"
+
+
+class LocatorError(CaptureError):
+    """The face/eye locator cannot start (its model file is missing or not a FaceLandmarker bundle)."""
+
+    stage = "eyes"
+
+
+class PhonePoseError(CaptureError):
+    """The AprilTag photo gives no trustworthy phone pose; ``reason`` says why."""
+
+    stage = "apriltag"
+
+
+class CalibrationError(CaptureError):
+    """Camera intrinsics cannot be read or computed (bad camera.yaml, board file, or too few views)."""
+
+    stage = "calibration"

@@ -1,0 +1,177 @@
+"""Streaming decode with PyAV: frame objects and zero-copy plane views, never full-frame RGB.
+
+Each :class:`DecodedFrame` holds numpy views of the decoder's own planes (``line_size`` as stride, uint16
+for 10-bit), valid until the next frame is pulled, plus its exact presentation time. Pixels stay in the
+stored orientation; :class:`Orientation` maps coordinates to and from display orientation so only crops
+and points are rotated, never 4K frames. Memory is bounded by the decoder's few frames in flight.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import av
+import numpy as np
+
+from capture.records import DecodeError
+
+log = logging.getLogger(__name__)
+
+# Planar YUV layouts cut directly from the planes; anything else is converted to yuv420p per frame (slow,
+# logged once).
+_PLANAR = {
+    "yuv420p": (1, 1),
+    "yuvj420p": (1, 1),
+    "yuv420p10le": (1, 1),
+    "yuv422p": (1, 0),
+    "yuvj422p": (1, 0),
+    "yuv422p10le": (1, 0),
+    "yuv444p": (0, 0),
+    "yuvj444p": (0, 0),
+    "yuv444p10le": (0, 0),
+}
+
+
+@dataclass(frozen=True)
+class Orientation:
+    """Stored <-> display pixel coordinates for a rotation that is a multiple of 90 degrees.
+
+    ``rotation_deg`` is counter-clockwise as PyAV's ``frame.rotation``; the display image is
+    ``np.rot90(stored, k=rotation_deg // 90)`` (this matches ffmpeg's autorotate). Pixel centres are at
+    integer coordinates.
+    """
+
+    rotation_deg: int
+    stored_width: int
+    stored_height: int
+
+    @property
+    def k(self) -> int:
+        return (self.rotation_deg // 90) % 4
+
+    @property
+    def display_size(self) -> tuple[int, int]:
+        """(width, height) in display orientation."""
+        if self.k % 2:
+            return self.stored_height, self.stored_width
+        return self.stored_width, self.stored_height
+
+    def to_display(self, x: float, y: float) -> tuple[float, float]:
+        w, h = self.stored_width - 1, self.stored_height - 1
+        return [(x, y), (y, w - x), (w - x, h - y), (h - y, x)][self.k]
+
+    def to_stored(self, x: float, y: float) -> tuple[float, float]:
+        w, h = self.stored_width - 1, self.stored_height - 1
+        return [(x, y), (w - y, x), (w - x, h - y), (y, h - x)][self.k]
+
+    def stored_from_display_matrix(self) -> np.ndarray:
+        """2x3 affine A with stored = A @ (x_d, y_d, 1)."""
+        w, h = self.stored_width - 1, self.stored_height - 1
+        return np.array(
+            [
+                [[1, 0, 0], [0, 1, 0]],
+                [[0, -1, w], [1, 0, 0]],
+                [[-1, 0, w], [0, -1, h]],
+                [[0, 1, 0], [-1, 0, h]],
+            ][self.k],
+            dtype=np.float64,
+        )
+
+    def rotate(self, stored: np.ndarray) -> np.ndarray:
+        """A stored-orientation image (or crop) in display orientation."""
+        return np.rot90(stored, k=self.k) if self.k else stored
+
+
+@dataclass
+class DecodedFrame:
+    """One decoded frame: plane views in stored orientation and its presentation time.
+
+    ``planes`` are (Y, U, V) views into the decoder's buffers: do not keep them past the next frame.
+    ``chroma_shift`` is (log2 horizontal, log2 vertical) chroma subsampling; ``max_value`` is 255 or 1023.
+    """
+
+    index: int
+    time_s: float
+    pts: int | None
+    planes: tuple[np.ndarray, np.ndarray, np.ndarray]
+    chroma_shift: tuple[int, int]
+    bit_depth: int
+    orientation: Orientation
+    frame: av.VideoFrame
+
+    @property
+    def max_value(self) -> int:
+        return (1 << self.bit_depth) - 1
+
+    @property
+    def luma(self) -> np.ndarray:
+        return self.planes[0]
+
+
+def plane_view(frame: av.VideoFrame, index: int, dtype: type[np.generic]) -> np.ndarray:
+    """A zero-copy (height, width) view of one plane, honouring its ``line_size`` padding."""
+    plane = frame.planes[index]
+    item = np.dtype(dtype).itemsize
+    buf = np.frombuffer(plane, dtype=dtype)  # type: ignore[call-overload]
+    return buf.reshape(plane.height, plane.line_size // item)[:, : plane.width]
+
+
+def iter_frames(path: Path | str, *, threads: int = 0, thread_type: str = "AUTO") -> Iterator[DecodedFrame]:
+    """Decode ``path`` frame by frame; raise :class:`DecodeError` (reason ``decode_error``) when it breaks.
+
+    ``threads`` 0 lets FFmpeg choose; ``thread_type`` AUTO uses frame and slice threads (the fast path).
+    """
+    path = Path(path)
+    try:
+        container = av.open(str(path))
+    except av.error.FFmpegError as exc:
+        raise DecodeError(f"{path}: cannot open: {exc}", reason="unreadable", path=str(path)) from exc
+    with container:
+        stream = container.streams.video[0]
+        stream.thread_type = thread_type
+        if threads:
+            stream.codec_context.thread_count = threads
+        tb = float(stream.time_base) if stream.time_base else None
+        fps = float(stream.average_rate or stream.guessed_rate or 30)
+        index = 0
+        warned = False
+        try:
+            for frame in container.decode(stream):
+                name = frame.format.name
+                if name not in _PLANAR:
+                    if not warned:
+                        log.warning(
+                            "%s: pixel format %s is converted to yuv420p per frame (slow)", path, name
+                        )
+                        warned = True
+                    frame = frame.reformat(format="yuv420p")
+                    name = "yuv420p"
+                ten = name.endswith("10le")
+                dtype = np.uint16 if ten else np.uint8
+                planes = (
+                    plane_view(frame, 0, dtype),
+                    plane_view(frame, 1, dtype),
+                    plane_view(frame, 2, dtype),
+                )
+                if frame.pts is not None and tb is not None:
+                    t = float(frame.pts * tb)
+                else:
+                    t = index / fps
+                yield DecodedFrame(
+                    index=index,
+                    time_s=t,
+                    pts=frame.pts,
+                    planes=planes,
+                    chroma_shift=_PLANAR[name],
+                    bit_depth=10 if ten else 8,
+                    orientation=Orientation(int(frame.rotation or 0), frame.width, frame.height),
+                    frame=frame,
+                )
+                index += 1
+        except av.error.FFmpegError as exc:
+            raise DecodeError(
+                f"{path}: decoding failed after {index} frames: {exc}", reason="decode_error", path=str(path)
+            ) from exc

@@ -1,0 +1,64 @@
+"""Decode: plane views equal the decoder's pixels, exact timestamps, rotation mapping, 10-bit planes."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from capture.decode import Orientation, iter_frames
+from tests.capture.ingest_media import encode_video
+
+
+def _frames(n: int, w: int = 320, h: int = 180):
+    rng = np.random.default_rng(1)
+    base = rng.integers(0, 255, (h, w, 3), dtype=np.uint8)
+    for i in range(n):
+        yield np.roll(base, 3 * i, axis=0)
+
+
+@pytest.mark.parametrize("k", [0, 1, 2, 3])
+def test_orientation_maps_points_like_rot90(k: int) -> None:
+    rng = np.random.default_rng(k)
+    stored = rng.integers(0, 1000, (7, 11))
+    o = Orientation(90 * k if k < 3 else -90, stored_width=11, stored_height=7)
+    disp = o.rotate(stored)
+    assert disp.shape[::-1] == o.display_size
+    A = o.stored_from_display_matrix()
+    for yd in range(disp.shape[0]):
+        for xd in range(disp.shape[1]):
+            xs, ys = o.to_stored(xd, yd)
+            assert disp[yd, xd] == stored[int(ys), int(xs)]
+            assert o.to_display(xs, ys) == (xd, yd)
+            assert np.allclose(A @ [xd, yd, 1], [xs, ys])
+
+
+def test_planes_are_the_decoded_pixels_and_times_exact(tmp_path: Path) -> None:
+    times = [0.0, 0.04, 0.07, 0.12, 0.2, 0.21, 0.3]
+    path = encode_video(tmp_path / "v.mp4", _frames(len(times)), fps=30, times_s=times)
+    got = []
+    for f in iter_frames(path):
+        yuv = f.frame.to_ndarray(format="yuv420p")
+        h, w = f.luma.shape
+        assert np.array_equal(f.planes[0], yuv[:h])
+        assert f.planes[1].shape == (h // 2, w // 2)
+        assert f.luma.dtype == np.uint8 and f.bit_depth == 8
+        got.append(f.time_s)
+    assert got == pytest.approx(times, abs=1e-9)
+
+
+def test_hevc_main10_planes_are_uint16(tmp_path: Path) -> None:
+    path = encode_video(tmp_path / "v10.mp4", _frames(4), fps=30, codec="hevc10")
+    frames = list(f.luma.copy() for f in iter_frames(path))
+    assert len(frames) == 4
+    assert frames[0].dtype == np.uint16
+    assert 300 < frames[0].max() <= 1023  # genuinely 10-bit values, not 8-bit in a wide type
+
+
+def test_rotation_is_reported_not_applied(tmp_path: Path) -> None:
+    path = encode_video(tmp_path / "p.mp4", _frames(3), fps=30, rotation_deg=-90)
+    f = next(iter_frames(path))
+    assert f.luma.shape == (180, 320)  # stored pixels
+    assert f.orientation.rotation_deg == -90
+    assert f.orientation.display_size == (180, 320)
