@@ -1,0 +1,107 @@
+"""Eye locator and tracker on real photos and real encoded videos with known motion."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from capture.decode import iter_frames
+from capture.eyes import EyeFinder, FaceLocator
+from capture.records import LocatorError
+from tests.capture.ingest_media import encode_video, face_scene, load_face, moving_frames, shift_of
+
+
+@pytest.fixture(scope="module")
+def locator():
+    with FaceLocator() as loc:
+        yield loc
+
+
+@pytest.mark.parametrize(
+    "name", ["fr_obama-1080p.jpg", "fr_biden.jpg", "fr_two_people.jpg", "skimage_astronaut.png"]
+)
+def test_both_eyes_found_in_face_photos(shared_data: Path, locator: FaceLocator, name: str) -> None:
+    rgb = load_face(shared_data, name)
+    found = locator.detect(rgb)
+    assert found.face_found and found.face_score is not None and found.face_score > 0.5
+    left, right = found.eyes["left"], found.eyes["right"]
+    # unmirrored photos: the subject's left eye is on the image's right, both at about the same height
+    assert left.x_px > right.x_px
+    iod = found.inter_ocular_px
+    assert iod is not None and abs(left.y_px - right.y_px) < 0.35 * iod
+    for eye in (left, right):
+        assert 0.06 * iod < eye.radius_px < 0.16 * iod  # an iris is ~11.7 mm, the eyes ~63 mm apart
+        assert 0.1 < eye.openness < 1.5
+        assert eye.upper_lid.shape == (9, 2) and eye.lower_lid.shape == (9, 2)
+        # the iris centre lies between the lid corners
+        assert (
+            min(eye.upper_lid[0, 0], eye.upper_lid[-1, 0])
+            < eye.x_px
+            < max(eye.upper_lid[0, 0], eye.upper_lid[-1, 0])
+        )
+
+
+def test_no_face_in_a_blank_picture(locator: FaceLocator) -> None:
+    found = locator.detect(np.full((360, 640, 3), 128, np.uint8))
+    assert not found.face_found and found.eyes == {}
+
+
+def test_missing_model_is_a_named_error(tmp_path: Path) -> None:
+    with pytest.raises(LocatorError, match="not found"):
+        FaceLocator(tmp_path / "nope.task")
+    (tmp_path / "bad.task").write_bytes(b"not a zip")
+    with pytest.raises(LocatorError, match="not a FaceLandmarker"):
+        FaceLocator(tmp_path / "bad.task")
+
+
+@pytest.fixture(scope="module")
+def moving_video(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    from tests.conftest import SHARED_DATA
+
+    if not SHARED_DATA.is_dir():
+        pytest.skip("real test data missing")
+    base, _ = face_scene(SHARED_DATA, 1280, 720)
+    return encode_video(tmp_path_factory.mktemp("eyes") / "moving.mp4", moving_frames(base, 24), fps=30)
+
+
+def _run(path: Path, locator: FaceLocator, every_n: int) -> tuple[np.ndarray, np.ndarray, EyeFinder]:
+    finder = EyeFinder(locator, every_n=every_n)
+    xy, detected = [], []
+    for frame in iter_frames(path):
+        found = finder.locate(frame)
+        assert found.face_found
+        xy.append(
+            [found.eyes[e].x_px for e in ("left", "right")] + [found.eyes[e].y_px for e in ("left", "right")]
+        )
+        detected.append(found.detected)
+    return np.array(xy), np.array(detected), finder
+
+
+def test_tracking_follows_known_motion_as_well_as_detecting(moving_video: Path, locator: FaceLocator) -> None:
+    tracked, det_flags, finder = _run(moving_video, locator, every_n=30)
+    detected, _, _ = _run(moving_video, locator, every_n=1)
+    assert finder.stats.tracked > 0.6 * finder.stats.frames  # most frames are tracked, not detected
+    assert det_flags[0] and not det_flags.all()
+    shift = np.array([shift_of(i) for i in range(len(tracked))])
+    truth = np.column_stack([shift[:, 0], shift[:, 0], shift[:, 1], shift[:, 1]])
+    iod = np.mean(np.abs(detected[:, 0] - detected[:, 1]))
+    # every frame's position relative to frame 0 against the known motion, in % of inter-ocular distance
+    err_tracked = np.abs((tracked - tracked[0]) - (truth - truth[0])).max() / iod * 100
+    err_detected = np.abs((detected - detected[0]) - (truth - truth[0])).max() / iod * 100
+    assert err_tracked < 1.0
+    assert err_tracked <= err_detected + 0.25  # tracking is at least as accurate as detecting every frame
+
+
+def test_rotated_video_gives_display_coordinates(
+    tmp_path: Path, shared_data: Path, locator: FaceLocator
+) -> None:
+    base, _ = face_scene(shared_data, 640, 360)
+    upright = encode_video(tmp_path / "up.mp4", [base] * 3, fps=30)
+    # a portrait take: the phone stores the pixels turned and says so in the display matrix
+    stored = np.ascontiguousarray(np.rot90(base, k=-1))
+    rotated = encode_video(tmp_path / "rot.mp4", [stored] * 3, fps=30, rotation_deg=90)
+    a, _, _ = _run(upright, locator, every_n=1)
+    b, _, _ = _run(rotated, locator, every_n=1)
+    assert np.abs(a - b).max() < 1.5  # same face, same display coordinates (pixels)
