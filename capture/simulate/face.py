@@ -333,12 +333,16 @@ def composite_eye(
     shade: np.ndarray,
     lashes: np.ndarray,
     strokes: np.ndarray | None = None,
+    spot: np.ndarray | None = None,
 ) -> np.ndarray:
     """Blend one eye box: the eyeball through the lid opening, then lashes and occluding strokes over it.
 
-    All (h, w[, 3]) float32; ``face_box`` and ``eyeball_rgb`` in 0..255 display values. Returns float32.
+    All (h, w[, 3]) float32; ``face_box`` and ``eyeball_rgb`` in 0..255 display values. The lids' shadow
+    darkens the eyeball but not the reflected ``spot`` (a mirror image of a light source). Returns float32.
     """
     a = opening[:, :, None]
+    if spot is not None:
+        shade = shade + (1.0 - shade) * np.clip(spot, 0.0, 1.0)
     out = face_box * (1.0 - a) + eyeball_rgb * (shade[:, :, None] * a)
     for cover in (lashes, strokes):
         if cover is not None:
@@ -357,7 +361,7 @@ OCCLUDERS = ("lid", "lashes", "hair")
 class EventRates:
     """Expected injected events per second of video (Poisson); 0 turns a kind off.
 
-    The defaults make roughly 15 % of frames invalid, close to the paper's 17.5 %.
+    With the defaults about 19 % of frames lie inside an event (the paper found 17.5 % invalid).
     """
 
     motion_blur_per_s: float = 0.2
@@ -423,8 +427,12 @@ def plan_events(
     kinds = [k for k in EVENT_KINDS if getattr(rates, f"{k}_per_s") > 0]
     p = np.array([getattr(rates, f"{k}_per_s") for k in kinds])
     p = p / p.sum()
+    # Events cannot overlap, so each one's length (plus a 0.1 s gap) is dead time; draw the waits at a
+    # higher rate so the clip still gets the asked number of events per second.
+    dead_s = 0.1 + sum(pk * sum(_DURATION_S[k]) / 2 for pk, k in zip(p, kinds))
+    rate = rates.total_per_s / max(0.2, 1.0 - rates.total_per_s * dead_s)
     events: list[InjectedEvent] = []
-    t = float(times_s[0]) + rng.exponential(1 / rates.total_per_s)
+    t = float(times_s[0]) + rng.exponential(1 / rate)
     while t < times_s[-1]:
         kind = kinds[int(rng.choice(len(kinds), p=p))]
         dur = rng.uniform(*_DURATION_S[kind])
@@ -454,7 +462,7 @@ def plan_events(
                 angle_deg=float(rng.uniform(-35, 35)),
             )
         events.append(ev)
-        t = float(times_s[end - 1]) + 0.1 + rng.exponential(1 / rates.total_per_s)
+        t = float(times_s[end - 1]) + 0.1 + rng.exponential(1 / rate)
     return events
 
 

@@ -223,6 +223,10 @@ def simulate_study(
             raise SimulationError(
                 f"protocol {proto.ref} has no field {f!r}; fields are {sorted(proto.fields)}"
             )
+    if calibration_views < 1:
+        raise SimulationError(f"calibration_views must be at least 1, found {calibration_views}")
+    if workers < 1:
+        raise SimulationError(f"--workers must be at least 1, found {workers}")
     spec = video or default_video_spec(proto)
     rates = events or EventRates()
     out = Path(out_dir)

@@ -398,7 +398,7 @@ def simulate_take(job: TakeJob, face: FaceModel) -> dict[str, Any]:
                     lid_open, strokes = occl_cache[key]
                     openness = min(openness, lid_open)
                 opening, shade, lashes = eye.opening.masks(openness)
-                comp = composite_eye(eye.face_box, state.eyeball, opening, shade, lashes, strokes)
+                comp = composite_eye(eye.face_box, state.eyeball, opening, shade, lashes, strokes, state.spot)
                 blurred = cv2.GaussianBlur(comp, (0, 0), job.blur_sigma_px)
                 ix0, iy0, ix1, iy1 = eye.inner
                 x0, y0 = eye.opening.box[:2]

@@ -68,6 +68,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         default=min(4, os.cpu_count() or 1),
         help="processes (default: CPU cores, at most 4)",
     )
+    p.add_argument(
+        "--calibration-views", type=int, default=14, help="ChArUco photos per session (default 14)"
+    )
     p.add_argument("--progress", action="store_true", help="show a progress bar")
     p.set_defaults(handler=_simulate)
 
@@ -123,6 +126,7 @@ def _study(args: argparse.Namespace) -> int:
         face=args.face,
         workers=args.workers,
         progress=args.progress,
+        calibration_views=args.calibration_views,
     )
     print(
         f"{proto.ref}: {len(result.sessions)} sessions, {result.takes_rendered} takes rendered, "

@@ -1,0 +1,101 @@
+"""The simulated pixels agree with the sidecar: the spot a threshold finds, and the eyes and blinks a real
+face locator (MediaPipe) finds."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import av
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from capture.simulate.face import IRIS_CENTRE, EventRates, FaceLandmarks
+from capture.simulate.rig import simulate_study
+from capture.simulate.video import VideoSpec
+
+pytest.importorskip("mediapipe")
+
+# MediaPipe eyelid points: (upper, lower, outer corner, inner corner) per eye.
+LIDS = {"right": (159, 145, 33, 133), "left": (386, 374, 263, 362)}
+
+
+def _one_take(out: Path, spec: VideoSpec, events: EventRates, seed: int):
+    """The demo's first take (nearest row: the biggest spot) as decoded frames and its truth table."""
+    result = simulate_study(
+        "demo", out, max_takes=1, video=spec, events=events, seed=seed, calibration_views=1
+    )
+    assert result.ok, result.failures
+    take = json.loads((out / "truth" / "S01-D2" / "truth.json").read_text())["takes"][0]
+    df = pq.read_table(out / "truth" / "S01-D2" / f"{take['take_id']}.parquet").to_pandas()
+    with av.open(str(out / "S01-D2" / take["video"]["file"])) as c:
+        frames = list(c.decode(video=0))
+    return frames, df
+
+
+@pytest.fixture(scope="module")
+def hd_take(tmp_path_factory: pytest.TempPathFactory):
+    spec = VideoSpec(width=1920, height=1080, fps=30, duration_s=0.1)
+    return _one_take(tmp_path_factory.mktemp("hd"), spec, EventRates(0, 0, 0), seed=1)
+
+
+def test_spot_area_in_the_decoded_frame_matches_the_sidecar(hd_take):
+    frames, df = hd_take
+    yy, xx = np.mgrid[0:1080, 0:1920]
+    for i, frame in enumerate(frames):
+        luma = frame.to_ndarray()[:1080].astype(np.float64)  # the Y plane, BT.709 limited range
+        for eye in ("left", "right"):
+            row = df[(df.frame_index == i) & (df.eye == eye)].iloc[0]
+            assert row.spot_area_px > 50  # near the screen the spot is big enough to measure
+            disc = np.hypot(xx - row.iris_x_px, yy - row.iris_y_px) < 0.9 * row.iris_radius_px
+            iris_level = np.median(luma[disc])
+            # Half-way between the iris and white (Y = 235): on a blurred straight edge this threshold sits
+            # on the true edge. Blur, 4:2:0 chroma and compression round a ~9x9 px spot's corners, moving
+            # its ~35 px outline by up to half a pixel: about 20 % of its area.
+            found = float((luma[disc] > (iris_level + 235) / 2).sum())
+            assert abs(found - row.spot_area_px) <= 0.2 * row.spot_area_px + 4, (
+                i,
+                eye,
+                found,
+                row.spot_area_px,
+            )
+
+
+def test_mediapipe_finds_the_face_and_the_irises_where_the_truth_says(hd_take):
+    frames, df = hd_take
+    errors = []
+    with FaceLandmarks() as lm:
+        for i, frame in enumerate(frames):
+            pts = lm.detect(np.ascontiguousarray(frame.to_ndarray(format="rgb24")))
+            assert pts is not None, f"no face found in frame {i}"
+            for eye in ("left", "right"):
+                row = df[(df.frame_index == i) & (df.eye == eye)].iloc[0]
+                dx = pts[IRIS_CENTRE[eye], 0] - row.iris_x_px
+                dy = pts[IRIS_CENTRE[eye], 1] - row.iris_y_px
+                errors.append(np.hypot(dx, dy) / row.inter_ocular_px)
+    # Measured 1-2.5 % of the inter-ocular distance; a face placed wrongly would be off by 10 % or more.
+    assert np.median(errors) < 0.03
+    assert max(errors) < 0.05
+
+
+def test_a_rendered_blink_closes_the_eyes_for_mediapipe_too(tmp_path: Path):
+    spec = VideoSpec(width=1280, height=720, fps=30, duration_s=0.8)
+    frames, df = _one_take(tmp_path, spec, EventRates(0, 3.0, 0), seed=2)
+    right = df[df.eye == "right"].set_index("frame_index")
+    assert (right.openness == 0).any(), "the seed should give a blink"
+    shut, open_ = [], []
+    with FaceLandmarks() as lm:
+        for i, frame in enumerate(frames):
+            pts = lm.detect(np.ascontiguousarray(frame.to_ndarray(format="rgb24")))
+            assert pts is not None
+            for eye, (up, lo, outer, inner) in LIDS.items():
+                ear = np.linalg.norm(pts[up, :2] - pts[lo, :2]) / np.linalg.norm(
+                    pts[outer, :2] - pts[inner, :2]
+                )
+                openness = df[(df.frame_index == i) & (df.eye == eye)].openness.iloc[0]
+                if openness == 0:
+                    shut.append(ear)
+                elif openness == 1:
+                    open_.append(ear)
+    assert max(shut) < 0.5 * min(open_)
