@@ -6,10 +6,11 @@ crash resumes from them. Ray's Data writers are not used: they rename files and 
 
 Two kinds of failure are kept apart:
 
-- the function raises: a bug or a bad input, deterministic, so it is *not* retried; the unit gets
-  ``on_failure(task, message)`` (ingest records a failed take row and an errors row);
-- the worker or its node is lost (SIGKILL, OOM killer, node gone): Ray reruns the unit up to
-  ``max_retries`` times; only when those are spent does the unit get ``on_failure``.
+- the function raises: a bug or a bad input, deterministic, so it is *not* retried; the unit is
+  reported with the remote traceback as its error (ingest then records a failed take row and an
+  errors row, as it does for the local pool);
+- the worker or its node is lost (SIGKILL, the OOM killer, a node gone): Ray reruns the unit up to
+  ``max_retries`` times, on any node; only when those are spent is the unit reported as failed.
 
 ``address`` picks the cluster: ``None`` or ``"local"`` starts a private Ray on this machine (bound to
 127.0.0.1) and stops it afterwards; ``"auto"`` is the cluster started on this machine with ``ray start``;
@@ -20,6 +21,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import math
 import os
 import re
 import socket
@@ -53,7 +55,7 @@ _LOST_NAMES = (
 )
 
 
-class RayEngineError(Exception):
+class RayEngineError(RuntimeError):
     """The Ray backend cannot run: no cluster, a node that cannot see the files, resources nobody has."""
 
 
@@ -278,135 +280,115 @@ def _failure_kind(ray: Any, exc: BaseException) -> str:
     return "lost"
 
 
-def run_tasks_ray(
+# report(index, value, error, seconds, attempts): the engine turns it into its TaskResult.
+Report = Callable[[int, Any, "str | None", float, int], None]
+
+
+def _timed_call(fn: Callable[[T], R], task: T) -> tuple[R, float]:
+    """Runs in the worker: the unit, and how long it took there (queueing excluded)."""
+    t0 = time.perf_counter()
+    value = fn(task)
+    return value, time.perf_counter() - t0
+
+
+def run_ray(
     fn: Callable[[T], R],
     tasks: Sequence[T],
+    report: Report,
     *,
     workers: int | None = None,
-    on_result: Callable[[T, R], None] | None = None,
-    on_failure: Callable[[T, str], R] | None = None,
-    progress: bool = False,
-    desc: str = "",
     options: RayOptions | None = None,
     read_paths: Sequence[str | os.PathLike[str]] = (),
     write_paths: Sequence[str | os.PathLike[str]] = (),
-) -> list[R]:
-    """Run ``fn(task)`` for every task on Ray; results in the order of ``tasks``, each unit exactly once.
+) -> None:
+    """Run ``fn(task)`` for every task on Ray and ``report`` each unit exactly once, as it finishes.
 
     ``fn`` must be pure and importable by the workers (a module-level function of an installed package).
-    ``workers`` sizes a private local Ray (CPUs) or, on a cluster, caps the units in flight. A unit that
-    raises or whose worker is lost ``max_retries + 1`` times gets ``on_failure(task, message)``; without
-    ``on_failure`` the run stops with :class:`RayEngineError` after cancelling what is in flight.
-    ``on_result`` runs in the driver as each unit finishes (a failure's result included). ``read_paths``
-    and ``write_paths`` are checked on every node before the first unit is sent.
+    ``workers`` sizes a private local Ray (CPUs = workers x cpus per task) or, on a cluster, caps the
+    units in flight (default: every slot the cluster has). A unit that raises is reported with the
+    remote traceback as its error and not retried; a unit whose worker is lost ``max_retries + 1`` times
+    is reported with an error saying so. ``read_paths`` and ``write_paths`` are checked on every node
+    before the first unit is sent.
     """
     opts = options or RayOptions()
     tasks = list(tasks)
     reads = [str(worker_path(p)) for p in read_paths]
     writes = [str(worker_path(p)) for p in write_paths]
     if not tasks:
-        return []
+        return
     local_cpus = None
     if opts.address in (None, "local"):
-        local_cpus = max(1, int((workers or os.cpu_count() or 1) * opts.cpus_per_task + 0.999))
+        local_cpus = max(1, math.ceil((workers or os.cpu_count() or 1) * opts.cpus_per_task))
     with ray_session(opts.address, num_cpus=local_cpus) as info:
         import ray
 
         check_nodes(ray, opts, read_paths=reads, write_paths=writes)
         remote_opts: dict[str, Any] = {
             "num_cpus": opts.cpus_per_task,
-            "max_retries": opts.max_retries,
-            "retry_exceptions": False,
+            "max_retries": opts.max_retries,  # lost workers and nodes only
+            "retry_exceptions": False,  # the unit's own exception is deterministic: no retry storm
         }
         if opts.memory_per_task_mb:
             remote_opts["memory"] = int(opts.memory_per_task_mb * 2**20)
-        remote_fn = ray.remote(**remote_opts)(fn)
+        remote: Any = ray.remote(**remote_opts)(_timed_call)
         slots = max(1, int(info.cpus // opts.cpus_per_task))
         # Enough queued to keep every slot busy while results travel back, few enough that the driver
         # holds a bounded number of references for 46,000 takes.
-        in_flight_max = min(workers, slots) if workers and not info.started_here else 2 * slots
+        cap = min(workers, slots) if workers and not info.started_here else 2 * slots
         log.info(
-            "ray: %d node(s), %g CPU, %d slot(s) of %g CPU; up to %d unit(s) in flight",
+            "ray at %s: %d node(s), %g CPU, %d slot(s) of %g CPU, up to %d unit(s) in flight",
+            info.address,
             info.nodes,
             info.cpus,
             slots,
             opts.cpus_per_task,
-            in_flight_max,
+            cap,
         )
-        return _drive(ray, remote_fn, tasks, in_flight_max, on_result, on_failure, progress, desc, opts)
+        _drive(ray, lambda t: remote.remote(fn, t), tasks, cap, report, opts)
 
 
 def _drive(
-    ray: Any,
-    remote_fn: Any,
-    tasks: list[Any],
-    in_flight_max: int,
-    on_result: Callable[[Any, Any], None] | None,
-    on_failure: Callable[[Any, str], Any] | None,
-    progress: bool,
-    desc: str,
-    opts: RayOptions,
-) -> list[Any]:
-    results: list[Any] = [None] * len(tasks)
-    done = [False] * len(tasks)
-    pending: dict[Any, int] = {}
-    next_i = failures = 0
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=len(tasks), desc=desc or "ray", unit="unit")
+    ray: Any, submit: Callable[[Any], Any], tasks: list[Any], cap: int, report: Report, opts: RayOptions
+) -> None:
+    pending: dict[Any, tuple[int, float]] = {}
+    reported: set[int] = set()
+    next_i = 0
     try:
         while next_i < len(tasks) or pending:
-            while next_i < len(tasks) and len(pending) < in_flight_max:
-                pending[remote_fn.remote(tasks[next_i])] = next_i
+            while next_i < len(tasks) and len(pending) < cap:
+                pending[submit(tasks[next_i])] = (next_i, time.perf_counter())
                 next_i += 1
             ready, _ = ray.wait(list(pending), num_returns=1, timeout=1.0)
             for ref in ready:
-                i = pending.pop(ref)
+                i, t0 = pending.pop(ref)
+                value, error, attempts = None, None, 1
                 try:
-                    result = ray.get(ref)
+                    value, secs = ray.get(ref)
                 except ray.exceptions.RayError as exc:
-                    failures += 1
-                    kind = _failure_kind(ray, exc)
-                    if kind == "lost":
-                        message = f"worker lost {opts.max_retries + 1} time(s): {_first_line(exc)}"
+                    secs = time.perf_counter() - t0
+                    if _failure_kind(ray, exc) == "lost":
+                        attempts = opts.max_retries + 1
+                        error = (
+                            f"the worker process died while running this task ({attempts} attempts): "
+                            f"{_first_line(exc)}"
+                        )
                     else:
-                        message = f"raised: {_cause_text(exc)}"
-                    log.warning("unit %d failed (%s): %s", i, kind, message)
-                    if on_failure is None:
-                        raise RayEngineError(f"unit {i} failed ({kind}): {message}") from exc
-                    result = on_failure(tasks[i], message)
-                if done[i]:  # cannot happen with one reference per unit; guard the exactly-once promise
-                    raise RayEngineError(f"unit {i} finished twice")
-                done[i] = True
-                results[i] = result
-                if on_result is not None:
-                    on_result(tasks[i], result)
-                if bar is not None:
-                    bar.update(1)
-                    bar.set_postfix(in_flight=len(pending), failed=failures, refresh=False)
+                        error = str(exc)  # the remote traceback, with the worker's pid and node ip
+                    log.warning("unit %d failed: %s", i, error.splitlines()[0])
+                if i in reported:  # one reference per unit makes this impossible; keep the promise loud
+                    raise RayEngineError(f"unit {i} was reported twice")
+                reported.add(i)
+                report(i, value, error, secs, attempts)
     except BaseException:
-        for ref in pending:
+        for ref in pending:  # an interrupted driver takes its units with it; a rerun redoes them
             with contextlib.suppress(Exception):
                 ray.cancel(ref, force=True)
         raise
-    finally:
-        if bar is not None:
-            bar.close()
-    return results
 
 
 def _first_line(exc: BaseException) -> str:
     text = str(exc).strip().splitlines()
     return text[0] if text else type(exc).__name__
-
-
-def _cause_text(exc: BaseException) -> str:
-    cause = getattr(exc, "cause", None)
-    if cause is not None:
-        return f"{type(cause).__name__}: {cause}"
-    return _first_line(exc)
 
 
 __all__ = [
@@ -417,6 +399,6 @@ __all__ = [
     "check_nodes",
     "is_loopback",
     "ray_session",
-    "run_tasks_ray",
+    "run_ray",
     "worker_path",
 ]

@@ -18,11 +18,28 @@ from ciskit.ray_engine import (
     RayOptions,
     UnsupportedInputError,
     is_loopback,
-    run_tasks_ray,
+    run_ray,
     worker_path,
 )
 from tests.engine.conftest import REPO, RayHead, ray_env
-from tests.engine.tasks import Unit, attempts, output_path, record_failure, square_unit
+from tests.engine.tasks import Unit, UnitOutcome, attempts, output_path, record_failure, square_unit
+
+
+def run_units(units: list[Unit], seen: list[str] | None = None, **kw: object) -> list[UnitOutcome]:
+    """Run on Ray and collect in task order; a failed unit is recorded the way ingest records a crash."""
+    results: dict[int, UnitOutcome] = {}
+    reads, writes = kw.pop("read_paths", ()), kw.pop("write_paths", ())
+
+    def report(i: int, value: object, error: str | None, secs: float, attempts: int) -> None:
+        assert i not in results, f"unit {i} reported twice"
+        assert secs >= 0 and attempts >= 1
+        results[i] = record_failure(units[i], error) if error is not None else value  # type: ignore[assignment]
+        if seen is not None:
+            seen.append(units[i].key)
+
+    run_ray(square_unit, units, report, options=RayOptions(**kw), read_paths=reads, write_paths=writes)  # type: ignore[arg-type]
+    assert sorted(results) == list(range(len(units)))
+    return [results[i] for i in range(len(units))]
 
 
 def _outputs(folder: Path) -> dict[str, str]:
@@ -59,23 +76,12 @@ def test_bad_options_are_refused(kw: dict) -> None:
 # -- a real Ray head --------------------------------------------------------------------------------------
 
 
-def test_same_files_as_a_local_run_each_unit_once(
-    ray_head: RayHead, tmp_path: Path, capsys: pytest.CaptureFixture[str]
-) -> None:
+def test_same_files_as_a_local_run_each_unit_once(ray_head: RayHead, tmp_path: Path) -> None:
     units = [Unit(str(tmp_path / "ray"), f"u{i}", i) for i in range(6)]
     seen: list[str] = []
-    results = run_tasks_ray(
-        square_unit,
-        units,
-        on_result=lambda u, r: seen.append(u.key),
-        progress=True,
-        desc="squares",
-        options=RayOptions(address=ray_head.address),
-        read_paths=[tmp_path],
-        write_paths=[tmp_path / "ray"],
+    results = run_units(
+        units, seen, address=ray_head.address, read_paths=[tmp_path], write_paths=[tmp_path / "ray"]
     )
-    err = capsys.readouterr().err
-    assert "squares" in err and "6/6" in err  # the progress bar counted every unit
     assert [r.key for r in results] == [u.key for u in units]  # in task order
     assert sorted(seen) == sorted(u.key for u in units) and len(seen) == len(units)
     assert all(r.status == "ok" for r in results)
@@ -101,7 +107,7 @@ def test_cluster_listens_on_loopback_only(ray_head: RayHead) -> None:
 def test_killed_worker_is_retried_and_every_output_written_once(ray_head: RayHead, tmp_path: Path) -> None:
     out = tmp_path / "out"
     units = [Unit(str(out), f"u{i}", i, kill="once" if i == 2 else "") for i in range(4)]
-    results = run_tasks_ray(square_unit, units, options=RayOptions(address=ray_head.address, max_retries=2))
+    results = run_units(units, address=ray_head.address, max_retries=2)
     assert [r.status for r in results] == ["ok"] * 4
     assert (out / "u2.killed").is_file()  # the first attempt did die mid-write
     assert attempts(out, "u2") == 2 and all(attempts(out, f"u{i}") == 1 for i in (0, 1, 3))
@@ -124,47 +130,34 @@ def test_raised_errors_are_not_retried_lost_workers_are_until_spent(
         Unit(str(out), "bad", 4, raise_error=True),
         Unit(str(out), "doomed", 5, kill="always"),
     ]
-    results = run_tasks_ray(
-        square_unit,
-        units,
-        on_failure=record_failure,
-        options=RayOptions(address=ray_head.address, max_retries=1),
-    )
+    results = run_units(units, address=ray_head.address, max_retries=1)
     good, bad, doomed = results
     assert good.status == "ok"
     assert bad.status == "failed" and "ValueError" in bad.message and "bad input" in bad.message
     assert attempts(out, "bad") == 1  # a deterministic error: no retry storm
-    assert doomed.status == "failed" and "lost 2 time" in doomed.message
+    assert doomed.status == "failed" and "worker process died" in doomed.message
+    assert "(2 attempts)" in doomed.message
     assert attempts(out, "doomed") == 2  # the first run and max_retries=1 retry
     assert (out / "bad.failed").is_file() and (out / "doomed.failed").is_file()
-    with pytest.raises(RayEngineError, match="bad input"):
-        run_tasks_ray(square_unit, [units[1]], options=RayOptions(address=ray_head.address))
 
 
 def test_nodes_that_cannot_see_inputs_or_fit_a_unit_fail_early(ray_head: RayHead, tmp_path: Path) -> None:
     units = [Unit(str(tmp_path), "x", 1)]
     with pytest.raises(RayEngineError, match="cannot see .*nowhere"):
-        run_tasks_ray(
-            square_unit,
-            units,
-            options=RayOptions(address=ray_head.address),
-            read_paths=[tmp_path / "nowhere"],
-        )
+        run_units(units, address=ray_head.address, read_paths=[tmp_path / "nowhere"])
     with pytest.raises(RayEngineError, match="no Ray node can run a unit asking for 1 CPU and 9e"):
-        run_tasks_ray(
-            square_unit, units, options=RayOptions(address=ray_head.address, memory_per_task_mb=9e9)
-        )
+        run_units(units, address=ray_head.address, memory_per_task_mb=9e9)
     with pytest.raises(RayEngineError, match="3 CPU"):
-        run_tasks_ray(square_unit, units, options=RayOptions(address=ray_head.address, cpus_per_task=3))
+        run_units(units, address=ray_head.address, cpus_per_task=3)
     assert not output_path(units[0]).exists()
 
 
 DRIVER = """
 import sys
-from ciskit.ray_engine import RayOptions, run_tasks_ray
+from ciskit.ray_engine import RayOptions, run_ray
 from tests.engine.tasks import Unit, square_unit
 units = [Unit(sys.argv[2], f"u{i}", i, sleep_s=1.0) for i in range(int(sys.argv[3]))]
-run_tasks_ray(square_unit, units, options=RayOptions(address=sys.argv[1]))
+run_ray(square_unit, units, lambda *a: None, options=RayOptions(address=sys.argv[1]))
 """
 
 
@@ -183,7 +176,7 @@ def test_rerun_after_the_driver_dies_finishes_every_unit_once(ray_head: RayHead,
     assert 2 <= len(first) < n
     # What a rerun does: plan the units whose output is missing, run only those.
     todo = [Unit(str(out), f"u{i}", i) for i in range(n) if f"u{i}.json" not in first]
-    results = run_tasks_ray(square_unit, todo, options=RayOptions(address=ray_head.address))
+    results = run_units(todo, address=ray_head.address)
     assert all(r.status == "ok" for r in results)
     assert sorted(_outputs(out)) == sorted(f"u{i}.json" for i in range(n))
     for i in range(n):
