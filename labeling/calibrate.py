@@ -4,7 +4,9 @@ The CSV has a header ``crop_id,verdict``; a verdict is ``valid`` or one reason n
 person saw). For each reason with thresholds, the crops judged that reason are its positives and the
 crops judged valid its negatives (crops judged another reason say nothing about this one: a crop may
 have several problems); its thresholds are chosen from the measured values to maximise F1, ties going to
-the values nearest the current ones. Reasons are fitted one after another, the others held fixed.
+the values nearest the current ones. Reasons are fitted one after another, the others held fixed, in
+two passes; a crop judged a reason that another would hide (blurred, not closed) is a negative of that
+other one, since people name the root cause.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ from labeling import LabelingError, source
 from labeling.labels import ProtocolCache
 from labeling.schema import REASONS
 from labeling.validity import (
+    MASKS,
     MEASUREMENT_COLUMNS,
     REASON_THRESHOLDS,
     Thresholds,
@@ -207,41 +210,57 @@ def calibrate(
 
     start = thresholds
     current = dict(thresholds.values)
+
+    def judged(reason: str) -> tuple[np.ndarray, np.ndarray]:
+        """Crops that say something about ``reason`` and, among them, its positives.
+
+        Judged valid: negative. Judged a reason that ``reason`` would hide (a person names the root cause,
+        so a crop judged blurred was not judged closed): negative too. Any other verdict: no evidence.
+        """
+        neg = (verdicts == "valid") | np.isin(verdicts, list(MASKS.get(reason, ())))
+        rel = (verdicts == reason) | neg
+        return rel, verdicts[rel] == reason
+
+    for _ in range(2):  # a second pass settles reasons that hide one another (closed eye, blur)
+        for reason in REASONS:
+            keys = REASON_THRESHOLDS[reason]
+            rel, truth = judged(reason)
+            if not keys or truth.sum() == 0:
+                continue
+            grids = [
+                _candidates(
+                    table[THRESHOLD_MEASUREMENT[k]].cast(pa.float64()).to_numpy(zero_copy_only=False)[rel],
+                    current[k],
+                    "min" if k.endswith("_min") or k.endswith("_min_px") else "max",
+                )
+                for k in keys
+            ]
+            best: tuple[float, float, tuple[float, ...]] | None = None
+            for combo in itertools.product(*grids):
+                trial = Thresholds({**current, **dict(zip(keys, combo))})
+                p, r = _precision_recall(flags(trial)[rel, idx[reason]], truth)
+                f1 = 0.0 if not (p + r) or math.isnan(p) else 2 * p * r / (p + r)
+                dist = sum(abs(math.log(c / current[k])) for k, c in zip(keys, combo))
+                if best is None or (f1, -dist) > (best[0], -best[1]):
+                    best = (f1, dist, combo)
+            assert best is not None
+            current.update(dict(zip(keys, best[2])))
+
     fits: list[ReasonFit] = []
+    before_flags, after_flags = flags(start), flags(Thresholds(current))
     for reason in REASONS:
-        keys = REASON_THRESHOLDS[reason]
-        rel = (verdicts == reason) | (verdicts == "valid")
-        truth = verdicts[rel] == reason
-        before = _precision_recall(flags(Thresholds(current))[rel, idx[reason]], truth)
-        if not keys or truth.sum() == 0:
-            if truth.sum():
-                fits.append(ReasonFit(reason, int(truth.sum()), int((~truth).sum()), before, before))
-            continue
-        grids = [
-            _candidates(
-                table[THRESHOLD_MEASUREMENT[k]].cast(pa.float64()).to_numpy(zero_copy_only=False)[rel],
-                current[k],
-                "min" if k.endswith("_min") or k.endswith("_min_px") else "max",
+        rel, truth = judged(reason)
+        if truth.sum():
+            fits.append(
+                ReasonFit(
+                    reason,
+                    int(truth.sum()),
+                    int((~truth).sum()),
+                    _precision_recall(before_flags[rel, idx[reason]], truth),
+                    _precision_recall(after_flags[rel, idx[reason]], truth),
+                    {k: current[k] for k in REASON_THRESHOLDS[reason]},
+                )
             )
-            for k in keys
-        ]
-        best: tuple[float, float, tuple[float, ...]] | None = None
-        for combo in itertools.product(*grids):
-            trial = Thresholds({**current, **dict(zip(keys, combo))})
-            pred = flags(trial)[rel, idx[reason]]
-            p, r = _precision_recall(pred, truth)
-            f1 = 0.0 if not (p + r) or math.isnan(p) else 2 * p * r / (p + r)
-            dist = sum(abs(math.log(c / current[k])) for k, c in zip(keys, combo))
-            if best is None or (f1, -dist) > (best[0], -best[1]):
-                best = (f1, dist, combo)
-        assert best is not None
-        current.update(dict(zip(keys, best[2])))
-        after = _precision_recall(flags(Thresholds(current))[rel, idx[reason]], truth)
-        fits.append(
-            ReasonFit(
-                reason, int(truth.sum()), int((~truth).sum()), before, after, {k: current[k] for k in keys}
-            )
-        )
     fitted = Thresholds(current)
     is_valid = verdicts == "valid"
     acc_before = float((~flags(start).any(axis=1) == is_valid).mean())

@@ -99,10 +99,7 @@ def label_take(
 
     Returns (path, rows, valid rows).
     """
-    try:
-        crops = source.read_crops(crop_path, columns=CROP_COLUMNS)
-    except (OSError, pa.ArrowInvalid, KeyError) as exc:
-        raise LabelingError(f"{crop_path}: cannot read crop measurements: {exc}") from exc
+    crops = source.read_crops(crop_path, columns=CROP_COLUMNS)
     validity = score_crops(crops, thresholds, phone_pose_ok=bool(take["phone_pose_ok"]))
     table = label_table(take, protocol, crops, validity, thresholds.sha256)
     meta = {META_KEY: json.dumps(dict(provenance), sort_keys=True).encode()}

@@ -22,7 +22,7 @@ def hand_work(make_work_dir, tmp_path):
     work = make_work_dir({TAKE: meas})
     lines = ["crop_id,verdict"]
     for i, (s, o) in enumerate(zip(sharp, openness)):
-        verdict = "motion_blur" if s < 0.2 else "eye_closed" if o < 0.25 else "valid"
+        verdict = "eye_closed" if o < 0.25 else "motion_blur" if s < 0.2 else "valid"  # root cause first
         lines.append(f"S01-D2/{TAKE}/{i // 2}/{('left', 'right')[i % 2]},{verdict}")
     csv_path = tmp_path / "hand.csv"
     csv_path.write_text("\n".join(lines) + "\n")
@@ -43,16 +43,17 @@ def test_calibration_finds_the_hand_threshold(hand_work):
 
 
 def test_label_command_with_calibration_and_set(hand_work, capsys):
-    work, csv_path, sharp, _ = hand_work
+    work, csv_path, _, _ = hand_work
     assert main(["label", str(work), "--calibrate", str(csv_path)]) == 0
     out = capsys.readouterr().out
     assert "calibrated on 40 hand-labelled crops" in out and "rows/s" in out
-    blurred = {r["crop_id"] for r in read_labels(work).to_pylist() if "motion_blur" in r["reasons"]}
-    assert len(blurred) == int((sharp < 0.2).sum())
+    verdicts = dict(line.split(",") for line in csv_path.read_text().splitlines()[1:])
+    labels = read_labels(work).to_pylist()
+    assert {r["crop_id"]: (r["reasons"] or ["valid"])[0] for r in labels} == verdicts
     assert (work / "labels" / "_calibration.json").is_file()
 
     assert main(["label", str(work), "--set", "sharpness_min=0.7"]) == 0
-    assert all("motion_blur" in r["reasons"] for r in read_labels(work).to_pylist())
+    assert all(r["reasons"] in (["motion_blur"], ["eye_closed"]) for r in read_labels(work).to_pylist())
 
 
 def test_label_command_reports_bad_input(tmp_path, capsys):
