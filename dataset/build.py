@@ -14,10 +14,14 @@ from typing import Any
 from dataset import sources
 from dataset.errors import DatasetError
 from dataset.layout import (
+    CACHE_DIR,
     INFO_FILE,
     MANIFEST_FILE,
+    META_DIR,
     ROW_GROUP_ROWS,
     SCHEMAS,
+    SPLITS_DIR,
+    TABLES,
     check_name,
     empty_manifest,
     read_info,
@@ -33,7 +37,9 @@ log = logging.getLogger(__name__)
 
 def _load_state(root: Path, rebuild: bool) -> tuple[dict[str, Any], dict[str, Any] | None]:
     if not (root / MANIFEST_FILE).is_file():
-        if root.is_dir() and any(p for p in root.iterdir() if p.name not in ("meta",)):
+        # a first build that stopped before its first commit leaves only these; anything else is not ours
+        ours = {META_DIR, CACHE_DIR, SPLITS_DIR, *TABLES}
+        if root.is_dir() and any(p.name not in ours for p in root.iterdir()):
             raise DatasetError(f"{root}: exists and is not a ciskit dataset; choose an empty or new folder")
         return empty_manifest(), None
     manifest = read_manifest(root)

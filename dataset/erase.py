@@ -106,7 +106,7 @@ def erase_subject(root: str | Path, subject: str) -> ErasureReport:
     with writer_lock(root):
         ds = open_dataset(root)
         manifest, info = ds.manifest, ds.info
-        leftovers = [p for t in TABLES for p in (root / t).glob(f"subject={subject}")]
+        leftovers = [p for t in TABLES for p in (root / t).glob(subject)]
         sessions = {sid: r for sid, r in manifest["sessions"].items() if r.get("subject") == subject}
         if not sessions and not leftovers:
             raise DatasetError(f"{root}: no subject {subject!r} in the dataset (subjects: {ds.subjects})")
@@ -146,7 +146,13 @@ def erase_subject(root: str | Path, subject: str) -> ErasureReport:
             for name, rec in manifest["splits"].items():
                 if name in info.get("splits", {}):
                     table = pq.read_table(root / rec["path"], schema=SPLIT_SCHEMA)
-                    info["splits"][name]["counts"] = _split_counts(table, by_uid)
+                    counts = _split_counts(table, by_uid)
+                    info["splits"][name]["counts"] = counts
+                    for side, c in counts.items():
+                        if c["takes"] == 0:
+                            log.warning(
+                                "split %s has no %s takes left after the erasure: make it again", name, side
+                            )
 
         entry = {
             "time_utc": utc_now(),

@@ -7,9 +7,9 @@
                               version, counts, path templates, split parameters (lerobot's model)
       meta/manifest.json      the commit point: every live data file with rows, bytes and sha256
       meta/audit.jsonl        erasures: time, keyed hash of the pseudonym, what was removed
-      crops/subject={subject}/field={field}/{session_id}-g{generation}.parquet   crops + labels + validity
-      takes/subject={subject}/field={field}/{session_id}-g{generation}.parquet   index: one row per take
-      errors/subject={subject}/field={field}/{session_id}-g{generation}.parquet  ingest + dataset errors
+      crops/{subject}/{field}/{session_id}-g{generation}.parquet   crops + labels + validity
+      takes/{subject}/{field}/{session_id}-g{generation}.parquet   index: one row per take
+      errors/{subject}/{field}/{session_id}-g{generation}.parquet  ingest + dataset errors
       splits/{name}.parquet   one row per take: its side ('train' | 'test') and the split's keys
       cache/                  derived data only (any stage may write here); erase wipes it
 
@@ -18,7 +18,9 @@ deletes one directory and a subject/field query opens only its files. Inside a f
 (region_row, region_col, yaw_deg, pitch_deg, position, take_id, frame_index, eye) and written in row groups
 of about ``ROW_GROUP_ROWS`` rows with min/max statistics, cut at take boundaries where possible, so a
 (region, pose) query reads only the footers and the few row groups that hold it. Every key is a real
-column even where it is also a directory name (Hugging Face ``datasets`` ignores hive directories).
+column even where it is also a directory name. The directories are plain names, not hive ``key=value``:
+pyarrow and pandas infer hive keys as dictionary columns that clash with the real ``subject`` column
+(``pd.read_parquet(DATASET/"crops")`` would fail), and Hugging Face ``datasets`` ignores them anyway.
 """
 
 from __future__ import annotations
@@ -50,11 +52,11 @@ TABLES = ("crops", "takes", "errors")
 UNKNOWN_SUBJECT = "unknown"  # errors of a session whose subject is unknown; never a pseudonym (no digits)
 
 PATH_TEMPLATES = {
-    "crops": "crops/subject={subject}/field={field}/{session_id}-g{generation:06d}.parquet",
-    "takes": "takes/subject={subject}/field={field}/{session_id}-g{generation:06d}.parquet",
-    "errors": "errors/subject={subject}/field={field}/{session_id}-g{generation:06d}.parquet",
+    "crops": "crops/{subject}/{field}/{session_id}-g{generation:06d}.parquet",
+    "takes": "takes/{subject}/{field}/{session_id}-g{generation:06d}.parquet",
+    "errors": "errors/{subject}/{field}/{session_id}-g{generation:06d}.parquet",
     "split": "splits/{name}.parquet",
-    "subject_dir": "{table}/subject={subject}",
+    "subject_dir": "{table}/{subject}",
 }
 
 SORT_KEYS = ("region_row", "region_col", "yaw_deg", "pitch_deg", "position", "take_id", "frame_index", "eye")
@@ -148,6 +150,8 @@ def check_name(value: str, what: str) -> str:
         raise DatasetError(
             f"{what} {value!r} cannot name a file: use letters, digits and . + = - (not leading . or _)"
         )
+    if value == UNKNOWN_SUBJECT and what in ("subject", "field"):
+        raise DatasetError(f"{what} {value!r} is reserved for sessions whose subject is unknown")
     return value
 
 

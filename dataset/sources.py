@@ -4,12 +4,15 @@
 
     WORK_DIR/ingest/takes/<session_id>/<take_id>.parquet    TAKE_SCHEMA, one row (status ok | failed)
     WORK_DIR/ingest/crops/<session_id>/<take_id>.parquet    CROP_SCHEMA, frame x eye, with crop_jpeg
-    WORK_DIR/ingest/errors/<session_id>/<name>.parquet      ERROR_SCHEMA
+    WORK_DIR/ingest/errors/<session_id>/<take_id>.parquet   ERROR_SCHEMA rows of a take
+    WORK_DIR/ingest/errors/<session_id>/_session.parquet    ERROR_SCHEMA rows of the session itself
     WORK_DIR/labels/<session_id>/<take_id>.parquet          LABEL_SCHEMA, same key (take_id, frame_index, eye)
 
-Capture's and labelling's public faces serve shard listings where they exist; reading one shard is plain
-pyarrow against the producers' schemas either way. Names starting with '.' or '_' are temporaries or
-manifests and are never read.
+Capture's public readers work on a whole work dir (``read_takes`` opens every take file), while a
+dataset build goes session by session in worker processes, so this module reads the documented layout
+one session at a time, checking every file against the producer's schema; labelling's ``labels_path`` names
+the label files. Names starting with '.' or '_' are temporaries or manifests and are never read, except
+ingest's ``_session.parquet`` errors.
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ from pathlib import Path
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+import labeling
 from capture.records import CROP_SCHEMA, ERROR_SCHEMA, TAKE_SCHEMA
 from dataset.errors import DatasetError
 from labeling import LABEL_SCHEMA
@@ -28,6 +32,7 @@ INGEST_TAKES = "ingest/takes"
 INGEST_CROPS = "ingest/crops"
 INGEST_ERRORS = "ingest/errors"
 LABELS = "labels"
+SESSION_ERRORS = "_session.parquet"  # ingest's errors of the session itself: the one '_' file to read
 
 
 def _visible(p: Path) -> bool:
@@ -40,10 +45,10 @@ def _session_dirs(folder: Path) -> list[Path]:
     return sorted(p for p in folder.iterdir() if p.is_dir() and _visible(p))
 
 
-def _shards(folder: Path) -> list[Path]:
+def _shards(folder: Path, *, keep: tuple[str, ...] = ()) -> list[Path]:
     if not folder.is_dir():
         return []
-    return sorted(p for p in folder.glob("*.parquet") if _visible(p))
+    return sorted(p for p in folder.glob("*.parquet") if _visible(p) or p.name in keep)
 
 
 def check_work_dir(work_dir: Path) -> None:
@@ -65,7 +70,7 @@ def session_inputs(work_dir: Path, session_id: str) -> list[Path]:
     return [
         *_shards(w / INGEST_TAKES / session_id),
         *_shards(w / INGEST_CROPS / session_id),
-        *_shards(w / INGEST_ERRORS / session_id),
+        *_shards(w / INGEST_ERRORS / session_id, keep=(SESSION_ERRORS,)),
         *_shards(w / LABELS / session_id),
     ]
 
@@ -112,7 +117,7 @@ def read_session_takes(work_dir: Path, session_id: str) -> pa.Table:
 
 def read_session_errors(work_dir: Path, session_id: str) -> pa.Table:
     """The ERROR_SCHEMA rows of one session."""
-    paths = _shards(Path(work_dir) / INGEST_ERRORS / session_id)
+    paths = _shards(Path(work_dir) / INGEST_ERRORS / session_id, keep=(SESSION_ERRORS,))
     tables = [_read(p, ERROR_SCHEMA, "error") for p in paths]
     return pa.concat_tables(tables) if tables else ERROR_SCHEMA.empty_table()
 
@@ -122,7 +127,7 @@ def crops_path(work_dir: Path, session_id: str, take_id: str) -> Path:
 
 
 def labels_path(work_dir: Path, session_id: str, take_id: str) -> Path:
-    return Path(work_dir) / LABELS / session_id / f"{take_id}.parquet"
+    return Path(labeling.labels_path(work_dir, session_id, take_id))
 
 
 def read_take_crops(work_dir: Path, session_id: str, take_id: str) -> pa.Table:

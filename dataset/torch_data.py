@@ -132,9 +132,11 @@ class CropStream(IterableDataset):
         self.transform = transform
         self.epoch = 0
         self.take_uids: list[str] | None = None
+        self._uid_set: pa.Array | None = None
         if split is not None:
             t = read_split(ds, split)
             self.take_uids = sorted(t.filter(pc.field("side") == side)["take_uid"].to_pylist())
+            self._uid_set = pa.array(self.take_uids, pa.string())
         self._read_cols = sorted({*self.columns, "take_uid", "valid", "image"}, key=CROPS_SCHEMA.names.index)
         # (relative path, row group, rows); pruned by statistics so workers never open what they would drop
         self.units: list[tuple[str, int, int]] = []
@@ -187,8 +189,8 @@ class CropStream(IterableDataset):
         mask = pc.is_valid(table["image"])
         if self.valid_only:
             mask = pc.and_(mask, table["valid"])
-        if self.take_uids is not None:
-            mask = pc.and_(mask, pc.is_in(table["take_uid"], value_set=pa.array(self.take_uids)))
+        if self._uid_set is not None:
+            mask = pc.and_(mask, pc.is_in(table["take_uid"], value_set=self._uid_set))
         return table.filter(mask)
 
     def __iter__(self) -> Iterator[dict[str, Any]]:

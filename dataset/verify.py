@@ -117,7 +117,7 @@ def _check_session(
     files = rec["files"]
     subject, fld = rec.get("subject"), rec.get("field")
     for t, f in files.items():
-        want = f"subject={subject or UNKNOWN_SUBJECT}/field={fld or UNKNOWN_SUBJECT}/"
+        want = f"{subject or UNKNOWN_SUBJECT}/{fld or UNKNOWN_SUBJECT}/"
         if want not in f["path"] or not f["path"].startswith(f"{t}/"):
             report.problems.append(Problem(f["path"], f"not in the partition of session {sid} ({t}/{want})"))
     if subject is None:
@@ -241,6 +241,9 @@ def _check_splits(
             check_leakage(table, info.get("splits", {}).get(name, {}).get("scheme", "protocol"), rec["path"])
         except DatasetError as exc:
             report.problems.append(Problem(rec["path"], str(exc)))
+        for side in ("train", "test"):
+            if table.filter(pc.field("side") == side).num_rows == 0:
+                report.warnings.append(Problem(rec["path"], f"the {side} side is empty (after an erasure?)"))
         unknown = set(table["take_uid"].to_pylist()) - all_uids
         if unknown:
             report.problems.append(

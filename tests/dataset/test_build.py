@@ -78,9 +78,14 @@ def test_round_trip_pyarrow_duckdb_polars_pandas_datasets(small):
     assert pl_df.height == want.num_rows
     assert pl_df["image"].struct.field("bytes").to_list() == want["jpeg"].to_pylist()
 
-    files = sorted(root.glob("crops/*/*/*.parquet"))
-    pd_df = pd.concat([pd.read_parquet(f) for f in files]).sort_values(KEY)
+    # the directory as-is: plain sub-folders, so no reader invents clashing partition columns
+    pd_df = pd.read_parquet(root / "crops").sort_values(KEY)
     assert pd_df["valid"].tolist() == want["valid"].to_pylist()
+    direct = _sorted(pq.read_table(root / "crops", columns=[*KEY, "valid"]))
+    assert direct.to_pydict() == want.select([*KEY, "valid"]).to_pydict()
+    assert pl.read_parquet(root / "crops").height == want.num_rows
+
+    files = sorted(root.glob("crops/*/*/*.parquet"))
 
     datasets = pytest.importorskip("datasets")
     hf = datasets.load_dataset("parquet", data_files=[str(f) for f in files], split="train")
@@ -125,7 +130,7 @@ def test_schema_layout_and_row_groups(small):
             assert cols["region_row"].is_stats_set and not cols["image.bytes"].is_stats_set
             assert cols["image.bytes"].compression == "UNCOMPRESSED"
         # every key is a column as well as a directory
-        sub = f.parent.parent.name.removeprefix("subject=")
+        sub = f.parent.parent.name
         assert set(pf.read(columns=["subject"])["subject"].to_pylist()) == {sub}
 
 
@@ -195,7 +200,7 @@ def test_crash_before_commit_leaves_previous_dataset_readable(make_work_dir, tmp
     with pytest.raises(KeyboardInterrupt):
         build_dataset(w.root, root)
     # and a half-written file from a killed writer, under the temporary name the writer uses
-    tmp = root / "crops/subject=S02/field=D2/.S02-D2-g000009.parquet.x.tmp"
+    tmp = root / "crops/S02/D2/.S02-D2-g000009.parquet.x.tmp"
     tmp.write_bytes(b"PAR1 half a file")
     monkeypatch.undo()
 

@@ -25,7 +25,7 @@ def test_a_fresh_dataset_is_sound(small):
 @pytest.mark.parametrize("table", ["crops", "takes", "errors"])
 def test_corrupting_one_file_fails_and_names_it(small, table):
     _, root = small
-    victim = sorted(root.glob(f"{table}/subject=S02/field=D2/*.parquet"))[0]
+    victim = sorted(root.glob(f"{table}/S02/D2/*.parquet"))[0]
     data = bytearray(victim.read_bytes())
     mid = len(data) // 2
     data[mid : mid + 8] = b"\xff" * 8
@@ -39,16 +39,16 @@ def test_corrupting_one_file_fails_and_names_it(small, table):
 
 def test_verify_finds_orphans_missing_files_and_count_drift(small):
     _, root = small
-    stray = root / "crops/subject=S01/field=D2/stray.parquet"
+    stray = root / "crops/S01/D2/stray.parquet"
     stray.write_bytes((root / open_dataset(root).file_records("crops")[0]["path"]).read_bytes())
-    gone = sorted(root.glob("takes/subject=S03/field=D2/*.parquet"))[0]
+    gone = sorted(root.glob("takes/S03/D2/*.parquet"))[0]
     gone.unlink()
     info = json.loads((root / "meta/info.json").read_text())
     info["counts"]["crops"] += 1
     (root / "meta/info.json").write_text(json.dumps(info))
     rep = verify(root)
     bad = rep.bad_files
-    assert "crops/subject=S01/field=D2/stray.parquet" in bad
+    assert "crops/S01/D2/stray.parquet" in bad
     assert gone.relative_to(root).as_posix() in bad
     assert "meta/info.json" in bad
 
@@ -99,9 +99,9 @@ def test_erase_finishes_after_a_crash_between_commit_and_delete(small, monkeypat
     monkeypatch.undo()
     assert open_dataset(root).subjects == ["S02", "S03"]  # committed: readers no longer see S01
     rep = verify(root)
-    assert not rep.ok and all("subject=S01" in p for p in rep.bad_files)  # the files are still there
+    assert not rep.ok and all(p.split("/")[1] == "S01" for p in rep.bad_files)  # the files are still there
     erase_subject(root, "S01")  # the rerun removes them
-    assert not list(root.rglob("subject=S01")) and verify(root).ok
+    assert not [p for p in root.rglob("*") if "S01" in p.name] and verify(root).ok
 
 
 def test_cli_erase_and_info(small, capsys):
