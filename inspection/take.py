@@ -28,6 +28,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import rerun as rr
 
+from capture.records import CROP_IRIS_RADII
 from inspection.recording import InspectionError, RecordingOptions
 
 log = logging.getLogger(__name__)
@@ -204,7 +205,7 @@ def log_crops(
     options: RecordingOptions,
     *,
     root: str = TAKES,
-    iris_radii_per_crop: float = 2.6,
+    iris_radii_per_crop: float = CROP_IRIS_RADII,
 ) -> dict[str, int]:
     """Log both eyes' crops (ingest's JPEGs as they are), irises, spots and measures; returns crops per eye."""
     base = take_root(take_id, root)
