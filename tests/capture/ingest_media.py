@@ -182,12 +182,18 @@ def write_png(path: Path, grey: np.ndarray) -> Path:
 # ----------------------------------------------------------------------------- session folders
 
 
-def small_protocol(width: int = 640, height: int = 360, fps: float = 30, min_duration_s: float = 0.5):
-    """The demo protocol with a take spec for tiny test videos (same name and version, so sessions match)."""
-    demo = load_protocol("demo")
-    raw = yaml.safe_load(Path(demo.source).read_text())
+def small_protocol_yaml(
+    width: int = 640, height: int = 360, fps: float = 30, min_duration_s: float = 0.5
+) -> str:
+    """The demo protocol's YAML with a take spec for tiny test videos (same name and version)."""
+    raw = yaml.safe_load(Path(load_protocol("demo").source).read_text())
     raw["take"].update(width=width, height=height, fps=fps, min_duration_s=min_duration_s)
-    return parse_protocol(raw, source=demo.source + " (test take spec)", sha256=demo.sha256)
+    return yaml.safe_dump(raw, sort_keys=False)
+
+
+def small_protocol(**kw: float):
+    """The demo protocol with a take spec for tiny test videos (same name and version, so sessions match)."""
+    return parse_protocol(yaml.safe_load(small_protocol_yaml(**kw)), source="demo (test take spec)")
 
 
 def make_session(

@@ -44,7 +44,7 @@ def test_crop_matches_full_frame_conversion(tmp_path: Path, codec: str) -> None:
     # 10 -> 8 bit conversion dithers and chroma is interpolated from a different neighbourhood at the box
     # edge, so textured 10-bit content differs by a level or two; flat colour is exact (below)
     assert diff.mean() < (2.0 if codec == "h264" else 3.0), diff.mean()
-    assert 0.0 <= crop.luma.min() and crop.luma.max() <= 1.0
+    assert crop.luma.min() >= 0.0 and crop.luma.max() <= 1.0
     assert crop.iris_radius_crop_px == pytest.approx(96 / CROP_IRIS_RADII)
     # the crop's centre pixel maps back to the iris centre
     assert np.allclose(crop.to_crop(np.array([[150.3, 110.7]])), [[47.5, 47.5]])

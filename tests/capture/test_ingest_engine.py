@@ -1,0 +1,160 @@
+"""The local engine: a process pool that survives failing tasks and dying workers; kill -9 and resume."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from capture import plan_ingest, read_crops, read_takes
+from ciskit.engine import EngineError, TaskResult, run_tasks
+from tests.capture.ingest_media import (
+    DEMO_TAKES,
+    encode_video,
+    face_scene,
+    make_session,
+    moving_frames,
+    posed_tag_photo,
+    rotation_xyz,
+    small_protocol,
+    small_protocol_yaml,
+    write_png,
+)
+from tests.capture.test_ingest import _ingest
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def square_or_fail(x: int) -> int:
+    if x == 3:
+        raise ValueError("three is not allowed")
+    if x == 5:
+        os._exit(7)  # the worker dies, as with a segfault or the OOM killer
+    return x * x
+
+
+def test_pool_reports_every_task_and_survives_failures() -> None:
+    seen: list[TaskResult] = []
+    results = run_tasks(square_or_fail, list(range(8)), workers=2, on_result=seen.append, max_retries=1)
+    assert [r.index for r in results] == list(range(8)) and len(seen) == 8
+    assert {r.index: r.value for r in results if r.ok} == {i: i * i for i in (0, 1, 2, 4, 6, 7)}
+    assert "three is not allowed" in (results[3].error or "")
+    assert results[3].attempts == 1  # a task's own exception is not retried
+    assert "worker process died" in (results[5].error or "") and results[5].attempts == 2
+
+
+def test_in_process_and_progress(capsys: pytest.CaptureFixture[str]) -> None:
+    results = run_tasks(
+        square_or_fail, [1, 2, 3], workers=0, progress=True, desc="squares", units=lambda v: v
+    )
+    assert [r.ok for r in results] == [True, True, False]
+    assert "squares" in capsys.readouterr().err
+
+
+def test_unknown_engine_and_bad_options() -> None:
+    with pytest.raises(EngineError, match="not available"):
+        run_tasks(square_or_fail, [1], engine="dask")
+    with pytest.raises(EngineError, match="cluster engine"):
+        run_tasks(square_or_fail, [1], address="10.0.0.1:6379")
+
+
+@pytest.fixture(scope="module")
+def session(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    from tests.conftest import SHARED_DATA
+
+    if not SHARED_DATA.is_dir():
+        pytest.skip("real test data missing")
+    d = tmp_path_factory.mktemp("resume")
+    base, _ = face_scene(SHARED_DATA)
+    video = encode_video(d / "v.mp4", moving_frames(base, 20), fps=30)
+    photo = write_png(
+        d / "tag.png",
+        posed_tag_photo(2, 0.30, rotation_xyz(20, 10, 0), __import__("numpy").array([0.0, 0.0, 1.0])),
+    )
+    takes = DEMO_TAKES[:6]
+    sess = make_session(d / "S01-D2", dict.fromkeys(takes, video), dict.fromkeys(takes, photo))
+    proto = d / "small.yaml"
+    proto.write_text(small_protocol_yaml())
+    return sess, proto
+
+
+def test_kill_9_then_rerun_gives_the_same_rows(tmp_path: Path, session: tuple[Path, Path]) -> None:
+    sess, proto = session
+    _ingest([sess], tmp_path / "reference")
+    work = tmp_path / "killed"
+    cmd = [
+        sys.executable,
+        "-m",
+        "ciskit.cli",
+        "ingest",
+        str(sess),
+        "--out",
+        str(work),
+        "--workers",
+        "0",
+        "--protocol",
+        str(proto),
+    ]
+    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    takes_dir = work / "ingest" / "takes" / "S01-D2"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None:
+        if takes_dir.is_dir() and any(p.suffix == ".parquet" for p in takes_dir.iterdir()):
+            break
+        time.sleep(0.02)
+    assert proc.poll() is None, "ingest finished before it could be killed"
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    done = len(list(takes_dir.glob("*.parquet")))
+    assert 1 <= done < 6
+    plan = plan_ingest([sess], work, protocol=small_protocol())
+    assert len(plan.skipped) == done and len(plan.jobs) == 6 - done
+    _ingest([sess], work)
+    assert read_takes(work).equals(read_takes(tmp_path / "reference"))
+    assert read_crops(work).equals(read_crops(tmp_path / "reference"))
+    assert not [p for p in work.rglob(".*")]  # the killed run's temporaries are cleaned up
+
+
+def test_cli_with_a_worker_pool(
+    tmp_path: Path, session: tuple[Path, Path], capsys: pytest.CaptureFixture[str]
+) -> None:
+    from ciskit.cli import main
+
+    sess, proto = session
+    rc = main(
+        [
+            "ingest",
+            str(sess),
+            "--out",
+            str(tmp_path / "w"),
+            "--workers",
+            "2",
+            "--protocol",
+            str(proto),
+            "--every-n",
+            "10",
+        ]
+    )
+    assert rc == 0
+    out = capsys.readouterr().out
+    assert "ingested 6 takes (120 frames, 240 crops" in out
+    rc = main(
+        [
+            "ingest",
+            str(sess),
+            "--out",
+            str(tmp_path / "w"),
+            "--workers",
+            "2",
+            "--protocol",
+            str(proto),
+            "--every-n",
+            "10",
+        ]
+    )
+    assert rc == 0 and "6 skipped" in capsys.readouterr().out
