@@ -81,20 +81,23 @@ def counts(keys: pa.Table) -> pa.Table:
 
 def choose_samples(
     keys: pa.Table, per_cell: int
-) -> dict[tuple[str, str, tuple[Any, ...]], list[tuple[str, int, str]]]:
-    """Up to ``per_cell`` valid crops per (field, region) and per (field, pose), evenly spaced in take order.
+) -> dict[tuple[str, str, tuple[Any, ...]], list[tuple[str, int, str, bool]]]:
+    """Up to ``per_cell`` crops per (field, region) and per (field, pose), evenly spaced in take order.
 
-    Returns {(field, "region" | "pose", cell): [(take_id, frame_index, eye), ...]}. Works on Arrow sort
-    indices, not Python rows, so it stays fast on millions of keys.
+    Valid crops are chosen where a cell has any; a cell without one shows invalid crops (flagged), so
+    an empty-looking cell means no crops at all. Returns {(field, "region" | "pose", cell):
+    [(take_id, frame_index, eye, valid), ...]}. Works on Arrow sort indices, not Python rows, so it stays
+    fast on millions of keys.
     """
-    valid = keys.filter(pc.equal(keys.column("valid"), True))
-    out: dict[tuple[str, str, tuple[Any, ...]], list[tuple[str, int, str]]] = {}
-    if valid.num_rows == 0 or per_cell < 1:
+    out: dict[tuple[str, str, tuple[Any, ...]], list[tuple[str, int, str, bool]]] = {}
+    if keys.num_rows == 0 or per_cell < 1:
         return out
     for kind, cell_cols in (("region", ["region_row", "region_col"]), ("pose", ["yaw_deg", "pitch_deg"])):
-        order = [(c, "ascending") for c in ["field", *cell_cols, "take_id", "frame_index", "eye"]]
-        t = valid.take(pc.sort_indices(valid, sort_keys=order))
+        order = [(c, "ascending") for c in ["field", *cell_cols]] + [("valid", "descending")]
+        order += [(c, "ascending") for c in ("take_id", "frame_index", "eye")]
+        t = keys.take(pc.sort_indices(keys, sort_keys=order))
         group_cols = [t.column(c).to_numpy(zero_copy_only=False) for c in ["field", *cell_cols]]
+        valid = t.column("valid").to_numpy(zero_copy_only=False).astype(bool)
         change = np.zeros(t.num_rows, dtype=bool)
         change[0] = True
         for col in group_cols:
@@ -102,21 +105,30 @@ def choose_samples(
         starts = np.flatnonzero(change)
         ends = np.append(starts[1:], t.num_rows)
         for a, b in zip(starts, ends):
+            n_valid = int(valid[a:b].sum())  # valid rows come first in each group
+            end = a + n_valid if n_valid else b
             # Spread picks over the group: the middle of evenly spaced slices, never a take's first frame.
-            n = min(per_cell, b - a)
-            picks = [int(a + (2 * i + 1) * (b - a) // (2 * n)) for i in range(n)]
-            sub = t.take(pa.array(picks)).select(["take_id", "frame_index", "eye"]).to_pylist()
+            n = min(per_cell, end - a)
+            picks = [int(a + (2 * i + 1) * (end - a) // (2 * n)) for i in range(n)]
+            sub = t.take(pa.array(picks)).select(["take_id", "frame_index", "eye", "valid"]).to_pylist()
             cell = tuple(col[a].item() if hasattr(col[a], "item") else col[a] for col in group_cols[1:])
             out[(str(group_cols[0][a]), kind, cell)] = [
-                (r["take_id"], int(r["frame_index"]), r["eye"]) for r in sub
+                (r["take_id"], int(r["frame_index"]), r["eye"], bool(r["valid"])) for r in sub
             ]
     return out
 
 
 def mosaic(
-    tiles: dict[tuple[int, int], bytes], rows: int, cols: int, labels: dict[tuple[int, int], str]
+    tiles: dict[tuple[int, int], bytes],
+    rows: int,
+    cols: int,
+    labels: dict[tuple[int, int], str],
+    invalid: set[tuple[int, int]] | None = None,
 ) -> bytes:
-    """A JPEG grid of crops: ``tiles`` maps 0-based (row, col) to a JPEG; empty cells stay dark."""
+    """A JPEG grid of crops: ``tiles`` maps 0-based (row, col) to a JPEG; empty cells stay dark.
+
+    Cells in ``invalid`` hold an invalid crop (their cell had no valid one) and get a red frame.
+    """
     import cv2
     import simplejpeg
 
@@ -129,6 +141,14 @@ def mosaic(
             continue
         tile = cv2.resize(img, (TILE_PX - 2, TILE_PX - 2), interpolation=cv2.INTER_AREA)
         canvas[r * TILE_PX + 1 : (r + 1) * TILE_PX - 1, c * TILE_PX + 1 : (c + 1) * TILE_PX - 1] = tile
+        if invalid and (r, c) in invalid:
+            cv2.rectangle(
+                canvas,
+                (c * TILE_PX + 1, r * TILE_PX + 1),
+                ((c + 1) * TILE_PX - 2, (r + 1) * TILE_PX - 2),
+                (230, 40, 40),
+                2,
+            )
     for (r, c), text in labels.items():
         cv2.putText(
             canvas,
@@ -172,7 +192,7 @@ def record_dataset(
     proto = protocol or dataset_protocol(info, fields)
     per_cell = counts(keys.select(COUNT_KEYS))
     chosen = choose_samples(keys, samples)
-    wanted = {s for picks in chosen.values() for s in picks}
+    wanted = {p[:3] for picks in chosen.values() for p in picks}
     images = _read_images(table, wanted)
 
     with recording_file(out, f"dataset {Path(root).name}", dataset_blueprint(proto, fields)) as rec:
@@ -203,7 +223,7 @@ def _log_field(
     rec: rr.RecordingStream,
     fld: str,
     cells: pa.Table,
-    chosen: dict[tuple[str, str, tuple[Any, ...]], list[tuple[str, int, str]]],
+    chosen: dict[tuple[str, str, tuple[Any, ...]], list[tuple[str, int, str, bool]]],
     images: dict[tuple[str, int, str], bytes],
     proto: Protocol | None,
     samples: int,
@@ -257,29 +277,36 @@ def _log_field(
     pitches = sorted({p[1] for p in poses}, reverse=True)  # looking up at the top
     for s in range(samples):
         rec.set_time("sample", sequence=s)
-        reg_tiles, reg_labels = {}, {}
+        reg_tiles, reg_labels, reg_bad = {}, {}, set()
         for r, c in by_region:
             picks = chosen.get((fld, "region", (r, c)), [])
             reg_labels[(r - 1, c - 1)] = f"R({r},{c})"
-            if s < len(picks) and picks[s] in images:
-                reg_tiles[(r - 1, c - 1)] = images[picks[s]]
+            if s < len(picks) and picks[s][:3] in images:
+                reg_tiles[(r - 1, c - 1)] = images[picks[s][:3]]
+                if not picks[s][3]:
+                    reg_bad.add((r - 1, c - 1))
         rec.log(
             f"{base}/samples_by_region",
-            rr.EncodedImage(contents=mosaic(reg_tiles, rows, cols, reg_labels), media_type="image/jpeg"),
+            rr.EncodedImage(
+                contents=mosaic(reg_tiles, rows, cols, reg_labels, reg_bad), media_type="image/jpeg"
+            ),
         )
-        pose_tiles, pose_labels = {}, {}
+        pose_tiles, pose_labels, pose_bad = {}, {}, set()
         for yaw, pitch in by_pose:
             cell = (pitches.index(pitch), yaws.index(yaw)) if pitch in pitches and yaw in yaws else None
             if cell is None:
                 continue
             picks = chosen.get((fld, "pose", (yaw, pitch)), [])
             pose_labels[cell] = f"y{yaw:+.0f} p{pitch:+.0f}"
-            if s < len(picks) and picks[s] in images:
-                pose_tiles[cell] = images[picks[s]]
+            if s < len(picks) and picks[s][:3] in images:
+                pose_tiles[cell] = images[picks[s][:3]]
+                if not picks[s][3]:
+                    pose_bad.add(cell)
         rec.log(
             f"{base}/samples_by_pose",
             rr.EncodedImage(
-                contents=mosaic(pose_tiles, len(pitches), len(yaws), pose_labels), media_type="image/jpeg"
+                contents=mosaic(pose_tiles, len(pitches), len(yaws), pose_labels, pose_bad),
+                media_type="image/jpeg",
             ),
         )
     rec.reset_time()

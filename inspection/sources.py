@@ -1,12 +1,7 @@
 """The one place inspection reads other stages' outputs, through their public faces.
 
-Capture's public face is to export ``read_takes``, ``crop_shards`` and ``read_crops``; they are used when
-present. Until they land, the same names are served from capture's documented work-dir layout::
-
-    WORK_DIR/ingest/takes/<session_id>/<take_id>.parquet    TAKE_SCHEMA, one row
-    WORK_DIR/ingest/crops/<session_id>/<take_id>.parquet    CROP_SCHEMA, frame x eye
-
-Labels come from labelling's ``read_labels`` and ``labels_path``.
+Ingest's take records and crops come from ``capture.read_takes``, ``crop_shards`` and ``read_crops``;
+labels from labelling's ``read_labels`` and ``labels_path``.
 """
 
 from __future__ import annotations
@@ -20,51 +15,24 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 import capture
-from capture.records import CROP_SCHEMA, TAKE_SCHEMA
 from inspection.recording import InspectionError
 
 log = logging.getLogger(__name__)
 
-INGEST = "ingest"
-
-
-def _shards(folder: Path) -> list[tuple[str, str, Path]]:
-    if not folder.is_dir():
-        return []
-    return [
-        (s.name, f.stem, f)
-        for s in sorted(folder.iterdir())
-        if s.is_dir() and not s.name.startswith((".", "_"))
-        for f in sorted(s.glob("*.parquet"))
-        if not f.name.startswith((".", "_"))
-    ]
-
 
 def is_work_dir(path: Path) -> bool:
-    """A pipeline work dir: it has ingest's (or labelling's) output folders."""
-    return (path / INGEST / "takes").is_dir() or (path / INGEST / "crops").is_dir()
+    """A pipeline work dir: it has ingest's output folders."""
+    return (path / "ingest" / "takes").is_dir() or (path / "ingest" / "crops").is_dir()
 
 
 def read_takes(work_dir: Path) -> pa.Table:
     """Every take row ingest wrote (TAKE_SCHEMA)."""
-    if hasattr(capture, "read_takes"):
-        return capture.read_takes(work_dir)
-    tables = []
-    for _, _, p in _shards(Path(work_dir) / INGEST / "takes"):
-        try:
-            tables.append(pq.read_table(p, schema=TAKE_SCHEMA))
-        except (OSError, pa.ArrowInvalid) as exc:
-            raise InspectionError(f"{p}: not a readable take record: {exc}") from exc
-    return pa.concat_tables(tables) if tables else TAKE_SCHEMA.empty_table()
+    return capture.read_takes(work_dir)
 
 
 def crop_shard(work_dir: Path, session_id: str, take_id: str) -> Path | None:
     """Path of one take's crop shard, or None when ingest wrote none."""
-    if hasattr(capture, "crop_shards"):
-        shards = capture.crop_shards(work_dir)
-    else:
-        shards = _shards(Path(work_dir) / INGEST / "crops")
-    for s, t, p in shards:
+    for s, t, p in capture.crop_shards(work_dir):
         if s == session_id and t == take_id:
             return Path(p)
     return None
@@ -78,9 +46,7 @@ def read_take_crops(
     if path is None:
         return None
     try:
-        if hasattr(capture, "read_crops"):
-            return capture.read_crops(path, columns=columns)
-        return pq.read_table(path, columns=columns, schema=CROP_SCHEMA)
+        return capture.read_crops(path, columns=columns)
     except (OSError, pa.ArrowInvalid) as exc:
         raise InspectionError(f"{path}: not a readable crop shard: {exc}") from exc
 

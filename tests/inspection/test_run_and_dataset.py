@@ -201,7 +201,7 @@ def test_samples_are_valid_and_spread_over_takes() -> None:
     keys = dataset_keys(per_region=9).select(SAMPLE_KEYS)
     chosen = choose_samples(keys, 3)
     valid = {
-        (t, f, e)
+        (t, f, e, True)
         for t, f, e, v in zip(
             keys["take_id"].to_pylist(),
             keys["frame_index"].to_pylist(),
@@ -214,6 +214,10 @@ def test_samples_are_valid_and_spread_over_takes() -> None:
     assert len(picks) == 3 and all(p in valid for p in picks)
     assert len({p[0] for p in picks}) > 1, "picks come from more than one take"
     assert choose_samples(keys.slice(0, 0), 3) == {}
+    # A cell without valid crops still shows some, flagged invalid.
+    only_bad = keys.filter(pc.equal(keys.column("valid"), False))
+    bad = choose_samples(only_bad, 2)[("D2", "region", (1, 1))]
+    assert len(bad) == 2 and not any(p[3] for p in bad)
 
 
 @pytest.mark.parametrize("kind", ["session", "work", "dataset", "run"])
