@@ -137,3 +137,21 @@ def test_inspecting_a_simulated_session_shows_what_the_stages_wrote(
     labels = labels.sort_by("frame_index")
     valid = [r for r in read_rrd_rows(out, f"takes/{esc}/validity/left/valid") if "frame" in r]
     assert [r["Scalars:scalars"][0] for r in valid] == [float(v) for v in labels.column("valid").to_pylist()]
+
+
+def test_inspecting_the_built_dataset_counts_what_it_holds(pipeline: tuple[Path, Path, Path]) -> None:
+    import dataset
+
+    _, work, root = pipeline
+    ds_dir, out = root / "dataset", root / "dataset.rrd"
+    assert main(["dataset", "build", str(work), "--out", str(ds_dir)]) == 0
+    assert main(["inspect", str(ds_dir), "--samples", "2", "--out", str(out), "--verify"]) == 0
+    crops = dataset.open_dataset(ds_dir).table(columns=["region_row", "region_col", "valid"])
+    regions = [r for r in read_rrd_rows(out, "dataset/D2/regions") if "Boxes3D:labels" in r][0]
+    for label in regions["Boxes3D:labels"]:
+        row, col = (int(v) for v in label[2 : label.index(")")].split(","))
+        mask = pc.and_(pc.equal(crops.column("region_row"), row), pc.equal(crops.column("region_col"), col))
+        n = crops.filter(mask).num_rows
+        assert (f" n={n} " in label) == (n > 0), label
+    mosaics = read_rrd_rows(out, "dataset/D2/samples_by_region")
+    assert [r["sample"] for r in mosaics] == [0, 1]
