@@ -74,6 +74,7 @@ def write_work_dir(
     failed_takes: int = 0,
     unlabelled_takes: int = 0,
     valid_fraction: float = 0.8,
+    missing_crop_every: int = 0,
     seed: int = 0,
 ) -> SyntheticWorkDir:
     """Write ``root/ingest/{takes,crops,errors}/<session>/`` and ``root/labels/<session>/`` for every
@@ -81,6 +82,7 @@ def write_work_dir(
 
     The first ``failed_takes`` takes of each session fail in ingest (an error row, no crops); the next
     ``unlabelled_takes`` have crops but no labels. ``take_filter`` and ``max_takes`` pick planned takes.
+    With ``missing_crop_every=k`` every k-th row of a take has no crop (eye out of frame, invalid).
     """
     root = Path(root)
     proto = load_protocol(protocol)
@@ -115,7 +117,18 @@ def write_work_dir(
                     _write(root / "ingest/errors" / sid / f"{take.take_id}.parquet", [err], ERROR_SCHEMA)
                     continue
                 crops, labels = _crop_rows(
-                    proto, sid, subject, height, take_row, take, frames, crop_px, valid_fraction, rng, pool
+                    proto,
+                    sid,
+                    subject,
+                    height,
+                    take_row,
+                    take,
+                    frames,
+                    crop_px,
+                    valid_fraction,
+                    missing_crop_every,
+                    rng,
+                    pool,
                 )
                 pq.write_table(
                     pa.table(crops, schema=CROP_SCHEMA),
@@ -186,6 +199,7 @@ def _crop_rows(
     frames: int,
     crop_px: int,
     valid_fraction: float,
+    missing_crop_every: int,
     rng: np.random.Generator,
     pool: dict[tuple[int, float, float, int], bytes],
 ) -> tuple[dict[str, Any], dict[str, Any]]:
@@ -206,6 +220,12 @@ def _crop_rows(
     valid = rng.random(n) < valid_fraction
     reason_pick = rng.integers(0, 4, n)
     reasons = [[] if v else [REASONS[k]] for v, k in zip(valid, reason_pick)]
+    missing = np.zeros(n, bool)
+    if missing_crop_every:
+        missing = np.arange(n) % missing_crop_every == missing_crop_every - 1
+        valid &= ~missing
+        reasons = [["eye_out_of_frame"] if m else r for m, r in zip(missing, reasons)]
+        images = [None if m else b for m, b in zip(missing, images)]
     area = np.float32(side * side * 0.8) + rng.normal(0, 0.5, n).astype(np.float32)
     time_s = frame / proto.take.fps
     crops: dict[str, Any] = {
@@ -216,7 +236,7 @@ def _crop_rows(
         "eye": eye,
         "face_found": np.ones(n, bool),
         "face_score": np.full(n, 0.95, np.float32),
-        "eye_in_frame": np.ones(n, bool),
+        "eye_in_frame": ~missing,
         "tracked": frame % 5 != 0,
         "iris_x_px": np.where(eye == "left", 380.0, 260.0).astype(np.float32),
         "iris_y_px": np.full(n, 170.0, np.float32),

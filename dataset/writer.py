@@ -189,17 +189,12 @@ def _take_crops(work_dir: Path, session_id: str, take: dict[str, Any]) -> pa.Tab
         if f.name != "crop_jpeg" and f.name not in cols:
             cols[f.name] = crops[f.name]
     jpeg = crops["crop_jpeg"].combine_chunks()
-    frame = pc.utf8_lpad(pc.cast(crops["frame_index"], pa.string()), 6, "0")
+    frame = pc.utf8_lpad(pc.cast(crops["frame_index"].combine_chunks(), pa.string()), 6, "0")
     name = pc.binary_join_element_wise(
-        pa.repeat(pa.scalar(f"{session_id}/{tid}/"), n), frame, pa.repeat(pa.scalar("-"), n), crops["eye"], ""
+        f"{session_id}/{tid}/", frame, "-", crops["eye"].combine_chunks(), ".jpg", ""
     )
-    name = pc.binary_join_element_wise(name, pa.repeat(pa.scalar(".jpg"), n), "")
-    cols["image"] = pa.StructArray.from_arrays(
-        [jpeg, name.combine_chunks() if isinstance(name, pa.ChunkedArray) else name],
-        fields=list(IMAGE_TYPE),
-        mask=pc.is_null(jpeg).combine_chunks() if isinstance(jpeg, pa.ChunkedArray) else pc.is_null(jpeg),
-    )
-    return pa.table([cols[n] for n in CROPS_SCHEMA.names], schema=CROPS_SCHEMA)
+    cols["image"] = pa.StructArray.from_arrays([jpeg, name], fields=list(IMAGE_TYPE), mask=pc.is_null(jpeg))
+    return pa.table([cols[c] for c in CROPS_SCHEMA.names], schema=CROPS_SCHEMA)
 
 
 def _file_record(root: Path, rel: str, rows: int, row_groups: int) -> dict[str, Any]:

@@ -258,3 +258,26 @@ def test_build_with_two_workers_matches_serial(make_work_dir, tmp_path):
 def test_a_clean_build_leaves_no_temporaries(small):
     _, root = small
     assert [p for p in root.rglob("*") if p.name.startswith(".") and p.name != ".lock"] == []
+
+
+def test_rows_without_a_crop_are_kept_with_a_null_image(make_work_dir, tmp_path):
+    from dataset import CropStream
+
+    w = make_work_dir(subjects=("S01",), frames=3, max_takes=5, missing_crop_every=3)
+    root = tmp_path / "ds"
+    build_dataset(w.root, root)
+    ds = open_dataset(root)
+    c = ds.info["counts"]
+    assert c["crops"] == w.crops == 30 and c["images"] == 20
+    t = ds.table(columns=["image", "valid", "reasons", "eye_in_frame"])
+    nulls = t.filter(pc.is_null(t["image"]))
+    assert (
+        nulls.num_rows == 10
+        and not any(nulls["valid"].to_pylist())
+        and not any(nulls["eye_in_frame"].to_pylist())
+    )
+    assert all(r == ["eye_out_of_frame"] for r in nulls["reasons"].to_pylist())
+    assert pc.sum(ds.takes()["image_rows"]).as_py() == 20
+    pytest.importorskip("torch")
+    assert sum(1 for _ in CropStream(root, valid_only=False)) == 20
+    assert verify(root, deep=True).ok
