@@ -211,7 +211,7 @@ def _crop_rows(
     eye = np.tile(np.array(["left", "right"], dtype=object), frames)
     # the spot's side falls roughly as distance^-0.9 (area as D^-1.8: NOTES)
     side = 0.3 * crop_px * (z_m / fspec.grid_near_m) ** -0.9 * np.cos(np.radians(take.yaw_deg))
-    images = []
+    images: list[bytes | None] = []
     for f in frame:
         key = (take.region_row, take.yaw_deg, take.pitch_deg, int(f) % 4)
         if key not in pool:
