@@ -18,9 +18,13 @@ the bands are printed with the table:
   SPOT_MIN_FRAME_PX frame pixels; negative when under half is hidden and it is at least twice that size;
   only on clearly open eyes.
 * eye_out_of_frame: positive when the truth says the eye is out of frame.
-* the others (no_face, exposure, phone pose) have no injected positives here: their false positives count.
+* phone_pose_unknown: positive for every crop of a take whose AprilTag lies partly outside the simulated
+  rear-camera photo (the truth record's tag corners), negative otherwise.
+* the others (no_face, exposure) have no injected positives here: their false positives count.
 
-Run small and nice: ``nice -n 10 .venv/bin/python benchmarks/validity_eval.py --seeds 1 2 3``.
+Run nice: ``nice -n 10 .venv/bin/python benchmarks/validity_eval.py --seeds 1 2 3`` (the demo protocol's own
+1920x1080, 2 s takes, 4 per seed: about a minute a seed here); ``--width 640 --height 360`` is faster but
+too small for the spot and blur measurements. ``--keep DIR --reuse --set name=value`` relabels kept runs.
 """
 
 from __future__ import annotations
@@ -28,6 +32,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import io
+import json
 import sys
 import tempfile
 import time
@@ -43,7 +48,7 @@ if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
 from ciskit.cli import main as ciskit  # noqa: E402
-from labeling import REASONS, label_work_dir, read_labels  # noqa: E402
+from labeling import REASONS, label_work_dir, parse_overrides, read_labels  # noqa: E402
 
 BLUR_MIN_RADII = 0.3
 OPEN_POS, OPEN_NEG = 0.2, 0.5
@@ -76,7 +81,16 @@ class Counts:
         return self.tp / (self.tp + self.fn) if self.tp + self.fn else float("nan")
 
 
-def truth_classes(t: dict[str, np.ndarray]) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+def tag_in_photo(record: dict, take_id: str) -> bool:
+    """Whether the simulated AprilTag photo of ``take_id`` shows the whole tag (truth.json)."""
+    cam = record["rear_camera"]
+    take = next(t for t in record["takes"] if t["take_id"] == take_id)
+    return all(0 <= x < cam["width"] and 0 <= y < cam["height"] for x, y in take["apriltag"]["corners_px"])
+
+
+def truth_classes(
+    t: dict[str, np.ndarray], tag_seen: bool = True
+) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """(positive, negative) masks per reason from truth columns (arrays of one length)."""
     n = len(t["frame_index"])
     in_frame = t["eye_in_frame"]
@@ -97,6 +111,7 @@ def truth_classes(t: dict[str, np.ndarray]) -> dict[str, tuple[np.ndarray, np.nd
         "spot_occluded": (is_open & (occ >= OCC_POS) & ~missing, is_open & (occ < OCC_NEG) & present),
         "spot_missing": (is_open & missing, is_open & present),
         "eye_out_of_frame": (~in_frame, in_frame),
+        "phone_pose_unknown": (np.full(n, not tag_seen), np.full(n, tag_seen)),
     }
     for r in REASONS:
         out.setdefault(r, (none, np.ones(n, bool)))
@@ -106,6 +121,9 @@ def truth_classes(t: dict[str, np.ndarray]) -> dict[str, tuple[np.ndarray, np.nd
 def simulate_and_label(seed: int, root: Path, args: argparse.Namespace) -> tuple[Path, Path, float]:
     sim, work = root / f"sim-{seed}", root / f"work-{seed}"
     t0 = time.perf_counter()
+    if args.reuse and (sim / "truth").is_dir() and (work / "ingest").is_dir():
+        label_work_dir(work, overrides=parse_overrides(args.overrides))
+        return sim, work, time.perf_counter() - t0
     quiet = contextlib.redirect_stdout(io.StringIO())
     with quiet:
         rc = ciskit(
@@ -116,10 +134,8 @@ def simulate_and_label(seed: int, root: Path, args: argparse.Namespace) -> tuple
                 "1",
                 "--seed",
                 str(seed),
-                "--width",
-                str(args.width),
-                "--height",
-                str(args.height),
+                *(["--width", str(args.width)] if args.width else []),
+                *(["--height", str(args.height)] if args.height else []),
                 "--duration-s",
                 str(args.duration_s),
                 "--max-takes",
@@ -141,7 +157,7 @@ def simulate_and_label(seed: int, root: Path, args: argparse.Namespace) -> tuple
         rc = ciskit(["ingest", *sessions, "--out", str(work), "--lenient"])
         if rc not in (0, 1):
             raise SystemExit(f"ingest of seed {seed} failed ({rc})")
-    summary = label_work_dir(work)
+    summary = label_work_dir(work, overrides=parse_overrides(args.overrides))
     if summary.failed:
         raise SystemExit(f"labelling failed: {summary.failed}")
     return sim, work, time.perf_counter() - t0
@@ -152,6 +168,7 @@ def evaluate(sim: Path, work: Path) -> tuple[dict[str, Counts], int, int]:
     labels = read_labels(work, columns=["session_id", "take_id", "frame_index", "eye", "reasons"])
     counts = {r: Counts() for r in REASONS}
     unlabelled = 0
+    records: dict[str, dict] = {}
     by_take: dict[tuple[str, str], pa.Table] = {}
     for (s, t), part in _group(labels).items():
         by_take[(s, t)] = part
@@ -171,7 +188,8 @@ def evaluate(sim: Path, work: Path) -> tuple[dict[str, Counts], int, int]:
         picked = [r for r in rows if r is not None]
         reasons = [set(x) for x in lab["reasons"].take(pa.array(picked, pa.int64())).to_pylist()]
         t = {c: truth[c].to_numpy(zero_copy_only=False)[keep] for c in truth.column_names}
-        for reason, (pos, neg) in truth_classes(t).items():
+        record = records.setdefault(key[0], json.loads((sim / "truth" / key[0] / "truth.json").read_text()))
+        for reason, (pos, neg) in truth_classes(t, tag_in_photo(record, key[1])).items():
             pred = np.array([reason in rs for rs in reasons], bool)
             counts[reason].add(pred, pos, neg)
     return counts, unlabelled, labels.num_rows
@@ -204,8 +222,8 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
     p.add_argument("--protocol", default="demo")
-    p.add_argument("--width", type=int, default=640)
-    p.add_argument("--height", type=int, default=360)
+    p.add_argument("--width", type=int, default=None, help="frame width (default: the protocol's)")
+    p.add_argument("--height", type=int, default=None, help="frame height (default: the protocol's)")
     p.add_argument("--duration-s", type=float, default=2.0)
     p.add_argument("--max-takes", type=int, default=4)
     p.add_argument(
@@ -214,10 +232,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--target", type=float, default=0.95)
     p.add_argument("--check", action="store_true", help="exit 1 when a reason is under the target")
     p.add_argument("--keep", type=Path, default=None, help="keep simulated sessions and work dirs here")
+    p.add_argument(
+        "--reuse", action="store_true", help="with --keep: relabel kept work dirs, no new simulation"
+    )
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="NAME=VALUE")
     args = p.parse_args(argv)
 
     print(
-        f"validity_eval: seeds {args.seeds}, {args.protocol} {args.width}x{args.height}, {args.duration_s:g} s "
+        f"validity_eval: seeds {args.seeds}, {args.protocol} {args.width or 'protocol'}x{args.height or 'protocol'}, "
+        f"{args.duration_s:g} s "
         f"takes, {args.max_takes} takes per seed, {args.rate:g} events/s of each kind"
     )
     print(

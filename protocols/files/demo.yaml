@@ -40,13 +40,16 @@ take:
 
 subject_heights_m: [1.55, 1.90]
 
+# Validity thresholds (scores in labeling/validity.py), set on simulated 1920x1080 demo takes through real
+# ingest (benchmarks/validity_eval.py): crop-scale sharpness of clean crops is ~0.18-0.43 at this size, so
+# sharpness_min only catches severe defocus; see docs/labeling.md for what each reaches.
 validity:
-  sharpness_min: 0.35
-  motion_blur_max: 0.6
+  sharpness_min: 0.12
+  motion_blur_max: 0.5
   openness_min: 0.35
   spot_area_min_px: 6
   spot_occluded_max: 0.25
-  spot_edge_cut_max: 0.3
+  spot_edge_cut_max: 0.4
   exposure_over_max: 0.2
   exposure_under_max: 0.6
   face_score_min: 0.5

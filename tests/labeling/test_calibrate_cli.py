@@ -14,7 +14,7 @@ TAKE = "D2-r2c2-t1-y+00-p+00"
 @pytest.fixture
 def hand_work(make_work_dir, tmp_path):
     """40 crops: sharpness spread over 0.05..0.6 and openness over 0.1..0.9; a person saw blur below 0.2
-    and a closed eye below 0.25 (both stricter than the demo thresholds 0.35 / 0.35)."""
+    and a closed eye below 0.25, not where the demo protocol puts its thresholds."""
     rng = np.random.default_rng(3)
     sharp = rng.uniform(0.05, 0.6, 40)
     openness = rng.uniform(0.1, 0.9, 40)
@@ -34,7 +34,7 @@ def test_calibration_finds_the_hand_threshold(hand_work):
     cal = calibrate(work, csv_path)
     fits = {f.reason: f for f in cal.fits}
     assert cal.crops == 40 and cal.unmatched == []
-    assert fits["motion_blur"].before[0] < 1.0  # the protocol's 0.35 flags crops the person kept
+    assert fits["motion_blur"].before != (1.0, 1.0)  # the protocol's threshold disagrees with the person
     assert fits["motion_blur"].after == (1.0, 1.0)
     assert sharp[sharp < 0.2].max() < cal.overrides["sharpness_min"] <= sharp[sharp >= 0.2].min()
     assert fits["eye_closed"].after == (1.0, 1.0)

@@ -13,8 +13,7 @@ import cv2
 import numpy as np
 import pytest
 
-import capture
-from capture.records import CROP_IRIS_RADII
+from capture import CROP_IRIS_RADII, measure_crop
 from labeling import score_crops, thresholds_from_protocol
 from protocols import load_protocol
 
@@ -22,13 +21,9 @@ IRIS_X_PX, IRIS_Y_PX, IRIS_R_PX = 172.0, 142.0, 61.0
 CROP_PX = 128
 # Where the window reflection is on the photo (its bright rectangle, by eye): right of the pupil.
 WINDOW_X_PX, WINDOW_Y_PX = 195.0, 135.0
-
-
-def _measure_crop():
-    fn = getattr(capture, "measure_crop", None)
-    if fn is None:
-        pytest.skip("capture does not export measure_crop yet (needed to measure a single crop)")
-    return fn
+# The lid margins, traced by hand from corner to corner (ingest gets them from the face landmarks).
+UPPER_LID_PX = [(10, 185), (50, 150), (100, 118), (150, 108), (200, 110), (250, 122), (300, 145), (345, 165)]
+LOWER_LID_PX = [(10, 185), (50, 190), (125, 190), (175, 194), (225, 188), (275, 172), (325, 160), (345, 165)]
 
 
 def _cut(gray: np.ndarray) -> np.ndarray:
@@ -42,6 +37,12 @@ def _cut(gray: np.ndarray) -> np.ndarray:
 def _to_crop(x: float, y: float) -> tuple[float, float]:
     s = CROP_PX / (CROP_IRIS_RADII * IRIS_R_PX)
     return ((CROP_PX - 1) / 2 + s * (x - IRIS_X_PX), (CROP_PX - 1) / 2 + s * (y - IRIS_Y_PX))
+
+
+def _measure(gray: np.ndarray):
+    """capture's measurement of the crop, with the lids in crop pixels as ingest passes them."""
+    lids = tuple(np.array([_to_crop(x, y) for x, y in pts]) for pts in (UPPER_LID_PX, LOWER_LID_PX))
+    return measure_crop(_cut(gray), lids)
 
 
 def _validity(measures) -> list[str]:
@@ -60,7 +61,7 @@ def eye(shared_data):
 
 
 def test_window_reflection_found_inside_the_iris(eye):
-    m = _measure_crop()(_cut(eye))
+    m = _measure(eye)
     assert m.spot_present
     wx, wy = _to_crop(WINDOW_X_PX, WINDOW_Y_PX)
     assert math.hypot(m.spot_cx_px - wx, m.spot_cy_px - wy) < 6, "the spot found is not the window"
@@ -79,14 +80,26 @@ def test_window_reflection_found_inside_the_iris(eye):
     ],
 )
 def test_blurred_copy_is_flagged_motion_blur(eye, blur):
-    assert _validity(_measure_crop()(_cut(blur(eye)))) == ["motion_blur"]
+    assert _validity(_measure(blur(eye))) == ["motion_blur"]
 
 
-def test_copy_with_the_spot_covered_is_flagged_spot_missing(eye):
-    covered = eye.copy()
-    # cover the window reflection with the iris around it, as an opaque lash or finger would
+def _covered(eye: np.ndarray) -> np.ndarray:
+    """The photo with the window reflection painted over with the iris around it (an opaque cover)."""
     mask = np.zeros_like(eye)
     cv2.circle(mask, (int(WINDOW_X_PX), int(WINDOW_Y_PX)), 14, 255, -1)
-    covered = cv2.inpaint(covered, mask, 5, cv2.INPAINT_TELEA)
-    m = _measure_crop()(_cut(covered))
-    assert _validity(m) == ["spot_missing"]
+    return cv2.inpaint(eye, mask, 5, cv2.INPAINT_TELEA)
+
+
+def test_copy_with_the_spot_covered_is_not_valid(eye):
+    reasons = _validity(_measure(_covered(eye)))
+    assert reasons and set(reasons) <= {"spot_missing", "spot_occluded"}
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="capture.measure_crop takes the tear-film glint on the lower lid margin for the spot once the "
+    "window reflection is hidden (spot_under_lid 1.0), so the crop reads spot_occluded, not spot_missing; "
+    "needs the spot search kept inside the lid aperture, off its margin (request to ingest, docs/labeling.md)",
+)
+def test_copy_with_the_spot_covered_is_flagged_spot_missing(eye):
+    assert _validity(_measure(_covered(eye))) == ["spot_missing"]

@@ -49,7 +49,8 @@ def test_reasons_per_case(over, reasons):
 
 
 def test_table_and_dict_inputs_agree_and_scores_are_monotone():
-    sharp = np.linspace(0.0, 1.0, 41)
+    t = THR["sharpness_min"]
+    sharp = np.unique(np.r_[np.linspace(0.0, 1.0, 41), t])
     rows = crop_rows("S01-D2", "D2-r1c1-t1-y+00-p+00", [{"sharpness": float(s)} for s in sharp])
     table = pa.Table.from_pylist(rows, schema=CROP_SCHEMA)
     v_tab = score_crops(table, THR)
@@ -57,8 +58,8 @@ def test_table_and_dict_inputs_agree_and_scores_are_monotone():
     np.testing.assert_allclose(v_tab.scores["motion_blur"], v_dict.scores["motion_blur"], rtol=1e-6)
     s = v_tab.scores["motion_blur"]
     assert np.all(np.diff(s) <= 1e-7) and s[0] == 1.0
-    np.testing.assert_allclose(s[np.isclose(sharp, 0.35)], 0.5, atol=1e-6)
-    assert (v_tab.flags[:, REASONS.index("motion_blur")] == (sharp < 0.35)).all()
+    np.testing.assert_allclose(s[np.isclose(sharp, t)], 0.5, atol=1e-6)
+    assert (v_tab.flags[:, REASONS.index("motion_blur")] == (sharp < t - 1e-7)).all()
 
 
 def test_reasons_column_matches_flags():
@@ -79,10 +80,11 @@ def test_empty_input():
 
 
 def test_overrides_change_decisions_and_hash():
+    sharp = 0.9 * THR["sharpness_min"]
     table = pa.Table.from_pylist(
-        crop_rows("S01-D2", "D2-r1c1-t1-y+00-p+00", [{"sharpness": 0.3}]), schema=CROP_SCHEMA
+        crop_rows("S01-D2", "D2-r1c1-t1-y+00-p+00", [{"sharpness": sharp}]), schema=CROP_SCHEMA
     )
-    loose = thresholds_from_protocol(load_protocol("demo"), parse_overrides(["sharpness_min=0.2"]))
+    loose = thresholds_from_protocol(load_protocol("demo"), parse_overrides([f"sharpness_min={0.8 * sharp}"]))
     assert score_crops(table, THR).reasons_of(0) == ["motion_blur"]
     assert score_crops(table, loose).reasons_of(0) == []
     assert loose.sha256 != THR.sha256
