@@ -108,7 +108,7 @@ def render_charuco_photo(
     blur_sigma_px: float = 1.0,
     noise_sigma: float = 2.5,
 ) -> np.ndarray:
-    """One photo (H, W, 3) uint8 of the paper board lying on a darker desk."""
+    """One grey photo (H, W) uint8 of the paper board lying on a darker desk."""
     img = np.empty((camera.height, camera.width), np.uint8)
     img[...] = 70
     bw, bh = spec.size_m
@@ -128,7 +128,7 @@ def render_charuco_photo(
     H = plane_homography(camera, view.R_cam_board, view.t_cam_board_m, (-margin_px * texel_m,) * 2, texel_m)
     warp_texture_into(img, paper, H, border_value=235, supersample=2)
     out = add_sensor_effects(img, rng, blur_sigma_px, noise_sigma)
-    return np.repeat(out[:, :, None], 3, axis=2)
+    return out
 
 
 def write_calibration(

@@ -177,10 +177,13 @@ def add_sensor_effects(
     """Optical blur (Gaussian PSF) then sensor noise, on a one-channel uint8 image; returns a new image."""
     out = cv2.GaussianBlur(grey, (0, 0), blur_sigma_px) if blur_sigma_px > 0 else grey.copy()
     if noise_sigma > 0:
-        # cv2's RNG is much faster than numpy's at 12 MP; seed it from ours so photos stay reproducible.
+        # cv2's RNG is much faster than numpy's; seed it from ours so photos stay reproducible. A 12 MP
+        # photo gets a 509 px noise tile repeated (odd, so it does not line up with 8 px JPEG blocks).
         cv2.setRNGSeed(int(rng.integers(0, 2**31 - 1)))
-        noise = np.empty(out.shape, np.int16)
-        cv2.randn(noise, np.zeros(1), np.full(1, float(noise_sigma)))
+        tile = np.empty((min(out.shape[0], 509), min(out.shape[1], 509)), np.int16)
+        cv2.randn(tile, np.zeros(1), np.full(1, float(noise_sigma)))
+        reps = (-(-out.shape[0] // tile.shape[0]), -(-out.shape[1] // tile.shape[1]))
+        noise = np.tile(tile, reps)[: out.shape[0], : out.shape[1]]
         out = cv2.add(out, noise, dtype=cv2.CV_8U)
     return out
 
@@ -189,7 +192,7 @@ def add_sensor_effects(
 class TagPhoto:
     """A rendered tag photo with its truth."""
 
-    rgb: np.ndarray  # (H, W, 3) uint8, stored as displayed (no EXIF orientation)
+    image: np.ndarray  # (H, W) uint8 grey (wall, screen and tag are neutral), stored as displayed
     pose_R: np.ndarray  # 3x3, X_cam = pose_R X_tag + pose_t
     pose_t: np.ndarray  # (3,), metres
     # (4, 2) tag corners in the image, in libapriltag's order (tag frame (-s, s), (s, s), (s, -s), (-s, -s)
@@ -217,9 +220,10 @@ def render_tag_photo(
     C = np.asarray(C_world_m, dtype=np.float64)
     img = np.empty((camera.height, camera.width), np.uint8)
     # A wall lit unevenly: a gentle gradient keeps the tag detector's thresholds honest.
-    gx = np.linspace(-1, 1, camera.width, dtype=np.float32)[None, :]
-    gy = np.linspace(-1, 1, camera.height, dtype=np.float32)[:, None]
-    img[...] = np.clip(wall_level + 12 * gx - 8 * gy, 0, 255).astype(np.uint8)
+    corners = np.array([[wall_level - 4, wall_level + 20], [wall_level - 20, wall_level + 4]], np.float32)
+    img[...] = cv2.resize(corners, (camera.width, camera.height), interpolation=cv2.INTER_LINEAR).astype(
+        np.uint8
+    )
 
     screen_cam = clip_polygon_near(world_to_camera(R, C, np.array(field.highlight.corners_world_m())))
     if len(screen_cam) >= 3:
@@ -243,7 +247,7 @@ def render_tag_photo(
         np.all(corners_px >= margin_px)
         and np.all(corners_px <= [camera.width - 1 - margin_px, camera.height - 1 - margin_px])
     )
-    return TagPhoto(np.repeat(img[:, :, None], 3, axis=2), pose_R, pose_t, corners_px, in_view)
+    return TagPhoto(img, pose_R, pose_t, corners_px, in_view)
 
 
 def clip_polygon_near(pts_cam: np.ndarray, near: float = 1e-3) -> np.ndarray:
@@ -260,6 +264,15 @@ def clip_polygon_near(pts_cam: np.ndarray, near: float = 1e-3) -> np.ndarray:
     return np.array(out).reshape(-1, 3)
 
 
-def encode_jpeg(rgb: np.ndarray, quality: int = 90) -> bytes:
-    """Baseline JPEG without EXIF (so no orientation tag: pixels are stored as displayed)."""
-    return simplejpeg.encode_jpeg(np.ascontiguousarray(rgb), quality=quality, colorspace="RGB")
+def encode_jpeg(image: np.ndarray, quality: int = 90) -> bytes:
+    """Baseline JPEG without EXIF (so no orientation tag: pixels are stored as displayed).
+
+    (H, W) grey images become one-channel JPEGs, (H, W, 3) RGB ones 4:2:0 colour JPEGs like a phone's.
+    """
+    if image.ndim == 2:
+        return simplejpeg.encode_jpeg(
+            np.ascontiguousarray(image[:, :, None]), quality=quality, colorspace="GRAY"
+        )
+    return simplejpeg.encode_jpeg(
+        np.ascontiguousarray(image), quality=quality, colorspace="RGB", colorsubsampling="420"
+    )

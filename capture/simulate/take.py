@@ -4,7 +4,7 @@ The per-take function :func:`simulate_take` is pure: a :class:`TakeJob` (and the
 written atomically, a JSON-able truth record out; its random numbers come only from the job's seed.
 
 Speed: the head is still during a take, so the warped, blurred face is made once and each frame only
-redraws two small eye boxes. The gaze is quantised into states of 0.4 degrees and every state's eyes are
+redraws two small eye boxes. The gaze is quantised into states of 0.6 degrees and every state's eyes are
 ray-traced once, at the pixel size the eye really has in the frame.
 """
 
@@ -65,7 +65,7 @@ from protocols import PlannedTake, Protocol, atomic_path, write_bytes_atomic
 log = logging.getLogger(__name__)
 
 FRONT_HFOV_DEG = 80.0  # across the long side of the front camera's frame
-GAZE_STEP_DEG = 0.4
+GAZE_STEP_DEG = 0.6
 MAX_EYE_IN_HEAD_DEG = 45.0
 LID_FOLLOW_DEG = 20.0
 
@@ -264,7 +264,9 @@ def _render_state(
     u, v, side10 = eye_crop_in_frame(scene, geo.front_R, geo.front_K.K, 10.0)
     px_per_mm = side10 / 10.0
     x0, y0, x1, y1 = opening.box
-    half = max(abs(x0 - u), abs(x1 - u), abs(y0 - v), abs(y1 - v)) + 2.0
+    # The eyeball only shows through the lids: trace the opening (plus the blur's reach), not the box.
+    lids = np.vstack([opening.upper, opening.lower])
+    half = float(np.max(np.abs(lids - (u, v)))) + 3.0 * job.blur_sigma_px + 2.0
     size = 2 * int(math.ceil(half)) + 1
     # Crop exactly `size` frame pixels wide: the render pastes at scale 1, shifted by a sub-pixel amount.
     render = render_eye(scene, size_px=size, crop_mm=size / px_per_mm, supersample=job.supersample)
@@ -440,7 +442,7 @@ def simulate_take(job: TakeJob, face: FaceModel) -> dict[str, Any]:
     photo = render_tag_photo(
         geo.rear_camera, geo.rear_R, geo.rear_C, fs, job.rng(RNG_PHOTO), blur_sigma_px=job.photo_blur_sigma_px
     )
-    write_bytes_atomic(job.session_dir / job.take.apriltag_file, encode_jpeg(photo.rgb))
+    write_bytes_atomic(job.session_dir / job.take.apriltag_file, encode_jpeg(photo.image))
 
     record = _truth_record(job, geo, times, events, len(state_targets), photo)
     table = pa.Table.from_pydict(rows, schema=TRUTH_SCHEMA)

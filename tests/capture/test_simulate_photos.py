@@ -50,7 +50,7 @@ def test_tag_photo_is_read_with_its_id_and_pose(detector, tilt, centre):
     R = FACING_WALL @ _rot(*tilt)
     photo = render_tag_photo(cam, R, np.array(centre), field, np.random.default_rng(1))
     assert photo.in_view
-    grey = simplejpeg.decode_jpeg(encode_jpeg(photo.rgb), colorspace="GRAY")[:, :, 0]
+    grey = simplejpeg.decode_jpeg(encode_jpeg(photo.image), colorspace="GRAY")[:, :, 0]
     assert grey.shape == (cam.height, cam.width)
     dets = detector.detect(
         grey,
@@ -85,8 +85,7 @@ def test_a_tag_out_of_view_is_flagged_and_not_found(detector):
     # Standing far to the side close to the wall, phone parallel to it: the tag is outside the view.
     photo = render_tag_photo(cam, FACING_WALL, np.array([-1.2, 1.3, 0.5]), field, np.random.default_rng(2))
     assert not photo.in_view
-    grey = cv2.cvtColor(photo.rgb, cv2.COLOR_RGB2GRAY)
-    assert detector.detect(grey) == []
+    assert detector.detect(photo.image) == []
 
 
 def test_charuco_photos_recover_the_focal_length(tmp_path: Path):
