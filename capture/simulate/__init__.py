@@ -70,3 +70,58 @@ __all__ = [
     "spot_sweep",
     "write_sweep",
 ]
+
+# The video simulator (synthetic capture rig): sessions in the real layout plus a ground-truth sidecar.
+from capture.simulate.charuco import CharucoSpec, write_calibration  # noqa: E402
+from capture.simulate.face import (  # noqa: E402
+    EventRates,
+    FaceError,
+    FaceLandmarks,
+    FaceModel,
+    InjectedEvent,
+    load_face_image,
+    locate_face,
+)
+from capture.simulate.rig import (  # noqa: E402
+    TRUTH_COLUMNS,
+    TRUTH_DIR,
+    TRUTH_FILE,
+    SimulationError,
+    StudyResult,
+    default_video_spec,
+    simulate_study,
+)
+from capture.simulate.tagphoto import REAR_CAMERA, PinholeCamera, RenderError, render_tag_photo  # noqa: E402
+from capture.simulate.take import TRUTH_SCHEMA, TakeJob, front_camera, simulate_take  # noqa: E402
+from capture.simulate.video import PlanarFrame, VideoSpec, VideoSpecError, VideoWriter  # noqa: E402
+
+__all__ += [
+    "REAR_CAMERA",
+    "TRUTH_COLUMNS",
+    "TRUTH_DIR",
+    "TRUTH_FILE",
+    "TRUTH_SCHEMA",
+    "CharucoSpec",
+    "EventRates",
+    "FaceError",
+    "FaceLandmarks",
+    "FaceModel",
+    "InjectedEvent",
+    "PinholeCamera",
+    "PlanarFrame",
+    "RenderError",
+    "SimulationError",
+    "StudyResult",
+    "TakeJob",
+    "VideoSpec",
+    "VideoSpecError",
+    "VideoWriter",
+    "default_video_spec",
+    "front_camera",
+    "load_face_image",
+    "locate_face",
+    "render_tag_photo",
+    "simulate_study",
+    "simulate_take",
+    "write_calibration",
+]
