@@ -239,9 +239,9 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
 
     print(
-        f"validity_eval: seeds {args.seeds}, {args.protocol} {args.width or 'protocol'}x{args.height or 'protocol'}, "
-        f"{args.duration_s:g} s "
-        f"takes, {args.max_takes} takes per seed, {args.rate:g} events/s of each kind"
+        f"validity_eval: seeds {args.seeds}, {args.protocol} at "
+        + (f"{args.width}x{args.height}" if args.width and args.height else "the protocol's frame size")
+        + f", {args.duration_s:g} s takes, {args.max_takes} takes per seed, {args.rate:g} events/s of each kind"
     )
     print(
         f"truth bands: blur >= {BLUR_MIN_RADII} iris radii; eye closed openness < {OPEN_POS} (open > {OPEN_NEG}); "

@@ -10,6 +10,7 @@ import matplotlib
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+from matplotlib.ticker import ScalarFormatter
 
 DPI = 100
 
@@ -135,6 +136,9 @@ def spot_area_vs_distance(per_field: Mapping[str, tuple[np.ndarray, np.ndarray]]
         ax.plot(uz, med, "o-", color=colour, label=label)
     ax.set_xscale("log")
     ax.set_yscale("log")
+    for axis in (ax.xaxis, ax.yaxis):  # plain numbers, not 2x10^0, on short log ranges
+        axis.set_major_formatter(ScalarFormatter())
+        axis.set_minor_formatter(ScalarFormatter())
     ax.set_xlabel("distance from the highlight plane z (m)")
     ax.set_ylabel("spot area (mm^2 in the eye crop)")
     ax.set_title("reflected spot shrinks with distance (valid crops, position runs)", fontsize=10)

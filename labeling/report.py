@@ -30,7 +30,7 @@ from protocols import Protocol, plan_takes, write_text_atomic
 
 log = logging.getLogger(__name__)
 
-PAPER_VALID_SHARE = 34_209_294 / 41_472_000  # 82.48 %
+PAPER_VALID = "82.48 %, 34,209,294 of 41,472,000"  # as the paper states it
 REASON_TEXT = {
     "motion_blur": "motion blur or defocus",
     "eye_closed": "blink or eye closed",
@@ -116,7 +116,7 @@ def _section_summary(labels: pa.Table, take_count: int) -> str:
     parts = [
         "<h2 id=summary>Valid crops</h2>",
         f"<p><span class=big>{100 * share:.2f} %</span> valid: {valid:,} of {n:,} eye crops from "
-        f"{take_count:,} labelled takes (paper: {100 * PAPER_VALID_SHARE:.2f} %, 34,209,294 of 41,472,000).</p>",
+        f"{take_count:,} labelled takes (paper: {PAPER_VALID}).</p>",
         "<div class=fig><h3>per field</h3>",
         _table(
             ["field", "crops", "valid", "valid %"],
