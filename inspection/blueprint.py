@@ -18,13 +18,15 @@ from protocols import Protocol
 EYES = ("left", "right")
 
 
-def room_view(protocol: Protocol, field: str, *, name: str = "Room (metres, world frame)") -> rrb.View:
+def room_view(
+    protocol: Protocol, field: str, *, name: str = "Room (metres, world frame)", origin: str = ROOM
+) -> rrb.View:
     """The room from behind the grid, above head height, looking at the highlight wall."""
     fld = protocol.field_spec(field)
     depth = fld.grid_near_m + protocol.grid.rows * fld.region_side_m
     width = protocol.grid.cols * fld.region_side_m
     return rrb.Spatial3DView(
-        origin=ROOM,
+        origin=origin,
         name=name,
         eye_controls=rrb.EyeControls3D(
             position=(0.35 * width, WALL_HEIGHT_M + 0.4 * depth, depth + 0.6 * max(width, depth)),
@@ -112,18 +114,22 @@ def dataset_blueprint(protocol: Protocol | None, fields: Sequence[str]) -> rrb.B
         base = f"dataset/{rr.escape_entity_path_part(f)}"
         room: list[rrb.View] = []
         if protocol is not None and f in protocol.fields:
-            room = [room_view(protocol, f, name=f"{f}: crops per region")]
+            room = [
+                room_view(protocol, f, name=f"{f}: crops per region (colour: count)", origin=f"{base}/room")
+            ]
         tabs.append(
             rrb.Horizontal(
                 rrb.Vertical(
                     *room,
                     rrb.BarChartView(origin=f"{base}/per_pose", name=f"{f}: crops per pose"),
                     rrb.TextDocumentView(origin=f"{base}/counts", name=f"{f}: counts"),
+                    row_shares=[3, 2, 2] if room else [1, 1],
                 ),
                 rrb.Vertical(
                     rrb.Spatial2DView(origin=f"{base}/samples_by_region", name=f"{f}: samples per region"),
                     rrb.Spatial2DView(origin=f"{base}/samples_by_pose", name=f"{f}: samples per pose"),
                 ),
+                column_shares=[1, 1],
                 name=f,
             )
         )
@@ -136,7 +142,10 @@ def run_blueprint(protocol: Protocol, field: str) -> rrb.Blueprint:
         rrb.Horizontal(
             room_view(protocol, field, name="Truth (green) and predictions in the room"),
             rrb.Vertical(
-                rrb.TimeSeriesView(origin="run/errors", name="Per-take error (m, degrees)"),
+                rrb.TimeSeriesView(origin="run/errors/position_m", name="Per-take position error (m)"),
+                rrb.TimeSeriesView(
+                    origin="run/errors/pose_deg", name="Per-take facing-direction error (deg)"
+                ),
                 rrb.TextDocumentView(origin="run/summary", name="Run"),
             ),
             column_shares=[3, 2],

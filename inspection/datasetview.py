@@ -1,7 +1,7 @@
 """The dataset in Rerun: crops per region and per pose, and sample crops of each, per field.
 
-Entities (under ``dataset/<field>/``): the room (``room``-like, under ``dataset/<field>/room``) with its
-regions coloured by crop count (labels: count and valid share); ``per_pose`` (a bar per pose, in the
+Entities (under ``dataset/<field>/``): ``room`` (as in a session recording) with its regions coloured by
+crop count (labels: count and valid share); ``per_pose`` (a bar per pose, in the
 protocol's pose order); ``counts`` (markdown tables); ``samples_by_region`` and ``samples_by_pose``
 (mosaics of valid sample crops laid out like the floor grid and the yaw x pitch grid, one mosaic per step
 of the ``sample`` timeline).
@@ -79,12 +79,18 @@ def counts(keys: pa.Table) -> pa.Table:
     )
 
 
+def _spread(a: int, b: int, n: int) -> list[int]:
+    """``n`` indices in [a, b), the middles of evenly spaced slices (never just a take's first frames)."""
+    n = min(n, b - a)
+    return [int(a + (2 * i + 1) * (b - a) // (2 * n)) for i in range(n)] if n > 0 else []
+
+
 def choose_samples(
     keys: pa.Table, per_cell: int
 ) -> dict[tuple[str, str, tuple[Any, ...]], list[tuple[str, int, str, bool]]]:
     """Up to ``per_cell`` crops per (field, region) and per (field, pose), evenly spaced in take order.
 
-    Valid crops are chosen where a cell has any; a cell without one shows invalid crops (flagged), so
+    Valid crops come first; where a cell has fewer than ``per_cell``, invalid ones (flagged) fill up, so
     an empty-looking cell means no crops at all. Returns {(field, "region" | "pose", cell):
     [(take_id, frame_index, eye, valid), ...]}. Works on Arrow sort indices, not Python rows, so it stays
     fast on millions of keys.
@@ -104,12 +110,11 @@ def choose_samples(
             change[1:] |= col[1:] != col[:-1]
         starts = np.flatnonzero(change)
         ends = np.append(starts[1:], t.num_rows)
-        for a, b in zip(starts, ends):
-            n_valid = int(valid[a:b].sum())  # valid rows come first in each group
-            end = a + n_valid if n_valid else b
-            # Spread picks over the group: the middle of evenly spaced slices, never a take's first frame.
-            n = min(per_cell, end - a)
-            picks = [int(a + (2 * i + 1) * (end - a) // (2 * n)) for i in range(n)]
+        for a_np, b_np in zip(starts, ends):
+            a, b = int(a_np), int(b_np)
+            split = a + int(valid[a:b].sum())  # valid rows come first in each group
+            picks = _spread(a, split, per_cell)
+            picks += _spread(split, b, per_cell - len(picks))
             sub = t.take(pa.array(picks)).select(["take_id", "frame_index", "eye", "valid"]).to_pylist()
             cell = tuple(col[a].item() if hasattr(col[a], "item") else col[a] for col in group_cols[1:])
             out[(str(group_cols[0][a]), kind, cell)] = [
@@ -246,7 +251,7 @@ def _log_field(
             fld,
             region_values={k: v[0] / top for k, v in by_region.items()},
             region_labels={k: f"n={v[0]} ({v[1] / v[0]:.0%} valid)" for k, v in by_region.items()},
-            root=base,
+            root=f"{base}/room",
         )
         rows, cols = proto.grid.rows, proto.grid.cols
         poses = proto.poses.all_poses()

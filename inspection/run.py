@@ -7,7 +7,8 @@ Entities: the room of the run's field under ``room/``; ``room/run/all/truth`` an
 ``room/run/all/<model>/est`` (every take's mean estimate, the paper's Est, with error lines);
 on the ``take`` timeline (one step per take): ``room/run/take/truth`` (point and head-pose arrow),
 ``room/run/take/<model>/frames`` (each crop's prediction) and ``room/run/take/<model>/est``;
-``run/errors/<model>/position_m`` and ``run/errors/<model>/pose_deg`` per take; ``run/summary``.
+``run/errors/position_m/<model>`` (distance of Est to truth) and ``run/errors/pose_deg/<model>`` (angle
+between the true and estimated facing directions) per take; ``run/summary``.
 """
 
 from __future__ import annotations
@@ -133,7 +134,7 @@ def record_run(
         f"- predictions: {path}",
         f"- field {fld}, {len(take_ids)} takes",
         "",
-        "| model | mean position error (m) | mean pose error (deg) |",
+        "| model | mean position error (m) | mean facing-direction error (deg) |",
         "|---|---|---|",
     ]
     with recording_file(out, f"run {Path(run_dir).name}", run_blueprint(proto, fld)) as rec:
@@ -153,17 +154,15 @@ def record_run(
                 static=True,
             )
             pos_err = np.linalg.norm(pred - truth, axis=1)
-            dy = est[f"pred_{m}_yaw_deg"] - est["truth_yaw_deg"]
-            dp = est[f"pred_{m}_pitch_deg"] - est["truth_pitch_deg"]
-            pose_err = np.hypot(dy, dp)
-            rec.send_columns(
-                f"run/errors/{m}/position_m",
-                indexes=[frames_idx],
-                columns=rr.Scalars.columns(scalars=pos_err),
-            )
-            rec.send_columns(
-                f"run/errors/{m}/pose_deg", indexes=[frames_idx], columns=rr.Scalars.columns(scalars=pose_err)
-            )
+            # Pose error: the angle between the true and the estimated facing directions.
+            f_true = _pose_vectors(est["truth_yaw_deg"], est["truth_pitch_deg"]) / ARROW_M
+            f_pred = _pose_vectors(est[f"pred_{m}_yaw_deg"], est[f"pred_{m}_pitch_deg"]) / ARROW_M
+            pose_err = np.degrees(np.arccos(np.clip(np.sum(f_true * f_pred, axis=1), -1.0, 1.0)))
+            for name, values in (("position_m", pos_err), ("pose_deg", pose_err)):
+                rec.log(f"run/errors/{name}/{m}", rr.SeriesLines(colors=[colours[m]], names=[m]), static=True)
+                rec.send_columns(
+                    f"run/errors/{name}/{m}", indexes=[frames_idx], columns=rr.Scalars.columns(scalars=values)
+                )
             summary.append(f"| {m} | {pos_err.mean():.3f} | {pose_err.mean():.2f} |")
         grouped = df.groupby("take_id", sort=True)
         for i, tid in enumerate(take_ids):

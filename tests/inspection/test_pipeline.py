@@ -147,7 +147,7 @@ def test_inspecting_the_built_dataset_counts_what_it_holds(pipeline: tuple[Path,
     assert main(["dataset", "build", str(work), "--out", str(ds_dir)]) == 0
     assert main(["inspect", str(ds_dir), "--samples", "2", "--out", str(out), "--verify"]) == 0
     crops = dataset.open_dataset(ds_dir).table(columns=["region_row", "region_col", "valid"])
-    regions = [r for r in read_rrd_rows(out, "dataset/D2/regions") if "Boxes3D:labels" in r][0]
+    regions = [r for r in read_rrd_rows(out, "dataset/D2/room/regions") if "Boxes3D:labels" in r][0]
     for label in regions["Boxes3D:labels"]:
         row, col = (int(v) for v in label[2 : label.index(")")].split(","))
         mask = pc.and_(pc.equal(crops.column("region_row"), row), pc.equal(crops.column("region_col"), col))

@@ -88,7 +88,7 @@ def test_run_recording_shows_per_take_truth_and_estimates(tmp_path: Path) -> Non
         "/room/run/all/mean/est",
         "/room/run/take/truth",
         "/room/run/take/vgg16/frames",
-        "/run/errors/vgg16/position_m",
+        "/run/errors/position_m/vgg16",
         "/run/summary",
     ):
         assert p in paths, p
@@ -106,7 +106,7 @@ def test_run_recording_shows_per_take_truth_and_estimates(tmp_path: Path) -> Non
         np.testing.assert_allclose(
             est_row["Points3D:positions"][i], mean_xyz(arrays["vgg16"], tid), atol=1e-4
         )
-    errors = read_rrd_rows(out, "run/errors/mean/position_m")
+    errors = [r for r in read_rrd_rows(out, "run/errors/position_m/mean") if "take" in r]
     assert [r["take"] for r in errors] == list(range(len(take_ids)))
     np.testing.assert_allclose([r["Scalars:scalars"][0] for r in errors], np.sqrt(3 * 0.5**2), rtol=1e-4)
     frames = read_rrd_rows(out, "room/run/take/vgg16/frames")
@@ -181,7 +181,7 @@ def test_dataset_recording_counts_and_samples(tmp_path: Path) -> None:
         for q in poses
     ]
     assert bars["shape"] == [len(poses)] and bars["buffer"] == want
-    regions = [r for r in read_rrd_rows(out, "dataset/D2/regions") if "Boxes3D:labels" in r][0]
+    regions = [r for r in read_rrd_rows(out, "dataset/D2/room/regions") if "Boxes3D:labels" in r][0]
     n11 = sum(
         1 for r, c in zip(keys["region_row"].to_pylist(), keys["region_col"].to_pylist()) if (r, c) == (1, 1)
     )
