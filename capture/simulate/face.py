@@ -229,10 +229,24 @@ def face_affine(face: FaceModel, targets_px: dict[str, np.ndarray]) -> np.ndarra
 
 
 def warp_face(face: FaceModel, affine: np.ndarray, size: tuple[int, int]) -> np.ndarray:
-    """The closed-lid photo warped into a frame of ``size`` = (width, height); edges reflected."""
-    return cv2.warpAffine(
-        face.closed, affine, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT_101
+    """The closed-lid photo warped into a frame of ``size`` = (width, height), (H, W, 3) uint8.
+
+    Where the frame reaches past the photo it shows the photo's edge, smeared out of focus like a
+    background; a reflected border would add a second, mirrored face for face detectors to find.
+    """
+    w, h = size
+    sharp = cv2.warpAffine(face.closed, affine, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    inside = cv2.warpAffine(
+        np.full(face.closed.shape[:2], 255, np.uint8), affine, size, flags=cv2.INTER_LINEAR, borderValue=0
     )
+    if inside.min() == 255:
+        return sharp
+    k = 16
+    small = cv2.resize(sharp, (max(1, w // k), max(1, h // k)), interpolation=cv2.INTER_AREA)
+    small = cv2.GaussianBlur(small, (0, 0), 3.0)
+    soft = cv2.resize(small, (w, h), interpolation=cv2.INTER_LINEAR).astype(np.float32)
+    alpha = cv2.GaussianBlur(inside, (0, 0), max(1.0, w / 400)).astype(np.float32)[:, :, None] / 255.0
+    return np.clip(sharp * alpha + soft * (1.0 - alpha) + 0.5, 0, 255).astype(np.uint8)
 
 
 def _apply(affine: np.ndarray, pts: np.ndarray) -> np.ndarray:
