@@ -88,6 +88,9 @@ def eye_crops(n_frames: int, fps: int, crop_px: int) -> pa.Table:
 
 def record_parts(tmp: Path, video: Path, crops: pa.Table, opts) -> dict[str, tuple[int, float, int]]:  # type: ignore[no-untyped-def]
     """Record frames alone, crops alone, and the whole take; (bytes, seconds, images) of each."""
+    import rerun.blueprint as rrb
+
+    from inspection.blueprint import take_views
     from inspection.recording import recording_file
     from inspection.take import log_crops, log_frames
 
@@ -95,7 +98,7 @@ def record_parts(tmp: Path, video: Path, crops: pa.Table, opts) -> dict[str, tup
     for part in ("selfie frames", "eye crops", "whole take"):
         path = tmp / f"{part.replace(' ', '-')}.rrd"
         t0 = time.perf_counter()
-        with recording_file(path, part) as rec:
+        with recording_file(path, part, rrb.Blueprint(take_views("bench"), auto_views=False)) as rec:
             n = 0
             if part != "eye crops":
                 n += log_frames(rec, "bench", video, opts, crops)
@@ -114,6 +117,7 @@ def main() -> None:
     ap.add_argument("--crop-px", type=int, default=256)
     ap.add_argument("--frame-step", type=int, default=None, help="default: RecordingOptions' default")
     ap.add_argument("--video", type=Path, default=None, help="use this clip instead of making one")
+    ap.add_argument("--keep", type=Path, default=None, help="copy the clip and the whole take's .rrd here")
     args = ap.parse_args()
 
     from inspection import RecordingOptions
@@ -137,6 +141,13 @@ def main() -> None:
             seconds = float(c.duration or 0) / 1e6 or args.seconds
         crops = eye_crops(n_frames, args.fps, args.crop_px)
         sizes = record_parts(Path(tmp), video, crops, opts)
+        if args.keep:
+            import shutil
+
+            args.keep.mkdir(parents=True, exist_ok=True)
+            shutil.copy(Path(tmp) / "whole-take.rrd", args.keep / "whole-take.rrd")
+            if args.video is None:
+                shutil.copy(video, args.keep / "take.mp4")
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(
         f"settings: frame_step={opts.frame_step}, frame_width_px={opts.frame_width_px}, "

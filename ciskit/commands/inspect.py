@@ -5,9 +5,12 @@ from __future__ import annotations
 import argparse
 import sys
 import tempfile
-import time
 import urllib.parse
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:  # the stages load only when the command runs, so `ciskit --help` stays quick
+    from inspection import RecordingOptions, RecordSummary, Target
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -72,7 +75,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(handler=_inspect)
 
 
-def _options(args: argparse.Namespace):  # type: ignore[no-untyped-def]
+def _options(args: argparse.Namespace) -> RecordingOptions:
     from dataclasses import replace
 
     from inspection import RecordingOptions
@@ -93,7 +96,7 @@ def _options(args: argparse.Namespace):  # type: ignore[no-untyped-def]
     return replace(opts, **changes)
 
 
-def _write(args: argparse.Namespace, out: Path):  # type: ignore[no-untyped-def]
+def _write(args: argparse.Namespace, out: Path) -> RecordSummary:
     import inspection
 
     target = inspection.detect_target(args.target)
@@ -115,7 +118,7 @@ def _write(args: argparse.Namespace, out: Path):  # type: ignore[no-untyped-def]
     return inspection.record_run(target.path, out, protocol=args.protocol)
 
 
-def _all_take_ids(target, args: argparse.Namespace) -> list[str]:  # type: ignore[no-untyped-def]
+def _all_take_ids(target: Target, args: argparse.Namespace) -> list[str]:
     if target.kind == "session":
         from capture.session import load_session
 
@@ -144,7 +147,7 @@ def _inspect(args: argparse.Namespace) -> int:
         return 2
 
 
-def _report(summary) -> None:  # type: ignore[no-untyped-def]
+def _report(summary: RecordSummary) -> None:
     size = summary.size_bytes / 1e6
     print(f"wrote {summary.path} ({size:.2f} MB): {summary.kind}")
     for tid in summary.takes[:20]:
@@ -157,15 +160,16 @@ def _report(summary) -> None:  # type: ignore[no-untyped-def]
 def _view(args: argparse.Namespace) -> int:
     import inspection
 
+    if args.spawn:
+        # The detached viewer reads the file after this process is gone: keep it (the OS cleans /tmp).
+        out = Path(tempfile.mkdtemp(prefix="ciskit-inspect-")) / f"{args.target.resolve().name}.rrd"
+        _report(_write(args, out))
+        inspection.spawn_viewer(out)
+        return 0
     with tempfile.TemporaryDirectory(prefix="ciskit-inspect-") as tmp:
         out = Path(tmp) / f"{args.target.resolve().name}.rrd"
         summary = _write(args, out)
         _report(summary)
-        if args.spawn:
-            inspection.spawn_viewer(out)
-            # The viewer reads the file as it starts; give it a moment before the folder goes.
-            time.sleep(5)
-            return 0
         bind = args.bind or inspection.DEFAULT_BIND
         proc = inspection.serve_rrd(out, bind=bind, web_port=args.web_port, grpc_port=args.grpc_port)
         host = "127.0.0.1" if bind in ("0.0.0.0", "::") else bind
