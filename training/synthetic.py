@@ -1,4 +1,4 @@
-"""Synthetic crop tables for the training tests: a bright rectangle whose size and place are known
+"""Synthetic crop tables for tests and benchmarks: a bright rectangle whose size and place are known
 functions of where the subject stands, how tall they are and how they hold their head.
 
 The spot's side shrinks as 1 / distance (a convex mirror), so, as in the paper, far rows are harder to

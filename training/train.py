@@ -13,7 +13,7 @@ import json
 import logging
 import random
 import time
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -238,11 +238,13 @@ def main(
     resume: bool = False,
     source: CropSource | None = None,
     stop_after_epoch: int | None = None,
+    on_epoch: Callable[[dict[str, float]], None] | None = None,
 ) -> TrainResult:
     """Train into run folder ``out``: config.yaml, baselines.json, history.json, checkpoints/last.pt.
 
     ``source`` defaults to the dataset at ``config.dataset`` with ``config.split``. ``stop_after_epoch``
     ends the call early (a time-boxed job); a later ``resume=True`` call continues where it stopped.
+    ``on_epoch`` is called with each epoch's stats once its checkpoint is on disk.
     """
     out = Path(out)
     ckpt_path = out / CHECKPOINT
@@ -356,6 +358,8 @@ def main(
             },
         )
         write_text_atomic(out / "history.json", json.dumps(history, indent=1) + "\n")
+        if on_epoch is not None:
+            on_epoch(stats)
         if stop_after_epoch is not None and epoch + 1 >= stop_after_epoch:
             break
     done = history[-1]["epoch"] if history else start

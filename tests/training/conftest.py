@@ -8,7 +8,7 @@ import pytest
 
 pytest.importorskip("torch")
 
-from tests.training.synthetic import make_crop_table  # noqa: E402
+from training.synthetic import make_crop_table  # noqa: E402
 
 
 @pytest.fixture(scope="session")

@@ -44,6 +44,8 @@ def test_short_training_beats_the_mean_predictor_on_position(evaluation):
     lo = {m: evaluation.metrics["models"][m]["fields"]["D2"]["loffset"] for m in MODEL_NAMES}
     assert [e["row"] for e in lo["vgg16"]] == [1, 2, 3]
     assert sum(e["loffset_m"] for e in lo["vgg16"]) < sum(e["loffset_m"] for e in lo["mean"])
+    # and, as in the paper, the farthest row is worse than the nearest (the spot shrinks as 1/z)
+    assert lo["vgg16"][-1]["loffset_m"] > lo["vgg16"][0]["loffset_m"]
 
 
 def test_loffset_grows_with_distance_for_the_spot_regressor(evaluation):
