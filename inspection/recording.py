@@ -40,7 +40,8 @@ class RecordingOptions:
     ``frame_step``: log every Nth selfie frame (crops and scores are logged for every frame);
     ``frame_width_px``: selfie frames are resized to this width (never logged at 4K);
     ``jpeg_quality``: JPEG quality of the re-encoded frames; ``batch_rows``: rows per ``send_columns`` batch;
-    ``max_frames``: stop a take after this many video frames (None: the whole take).
+    ``max_frames``: stop a take after this many video frames (None: the whole take); ``log_frames``: False
+    leaves the selfie frames out; ``progress``: a tqdm bar per take's frames.
     """
 
     frame_step: int = 3
@@ -49,6 +50,7 @@ class RecordingOptions:
     batch_rows: int = 120
     max_frames: int | None = None
     log_frames: bool = True
+    progress: bool = False
 
     def __post_init__(self) -> None:
         if self.frame_step < 1:

@@ -189,12 +189,24 @@ def log_frames(
             )
         pending.clear()
 
-    for frame in encoded_frames(video, options):
-        pending.append(frame)
-        count += 1
-        if len(pending) >= options.batch_rows:
-            flush()
-    flush()
+    frames: Iterator[EncodedFrame] = encoded_frames(video, options)
+    bar: Any = None
+    if options.progress:
+        from tqdm import tqdm
+
+        bar = tqdm(desc=f"{take_id} frames", unit="frame", leave=False)
+    try:
+        for frame in frames:
+            pending.append(frame)
+            count += 1
+            if bar is not None:
+                bar.update(1)
+            if len(pending) >= options.batch_rows:
+                flush()
+        flush()
+    finally:
+        if bar is not None:
+            bar.close()
     return count
 
 

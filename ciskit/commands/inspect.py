@@ -69,6 +69,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--bind", default=None, help="--serve: address to bind (default 127.0.0.1)")
     p.add_argument("--web-port", type=int, default=9090, help="--serve: web viewer port")
     p.add_argument("--grpc-port", type=int, default=9876, help="--serve: gRPC port")
+    p.add_argument("--progress", action="store_true", help="show a progress bar while frames are encoded")
     p.add_argument(
         "--verify", action="store_true", help="check the written recording with `rerun rrd verify`"
     )
@@ -93,6 +94,8 @@ def _options(args: argparse.Namespace) -> RecordingOptions:
     }
     if args.no_frames:
         changes["log_frames"] = False
+    if args.progress:
+        changes["progress"] = True
     return replace(opts, **changes)
 
 

@@ -28,7 +28,7 @@ def test_inspect_a_session_with_its_work_dir(
     out = tmp_path / "s.rrd"
     t1 = tiny.take_ids[1]
     args = ["inspect", str(tiny.session_dir), "--work", str(tiny.work_dir), "--take", t1]
-    rc = main([*args, "--frame-step", "4", "--out", str(out), "--verify"])
+    rc = main([*args, "--frame-step", "4", "--out", str(out), "--verify", "--progress"])
     assert rc == 0
     printed = capsys.readouterr().out
     assert f"wrote {out}" in printed and f"{t1}: 3 selfie frames, {2 * FRAMES} eye crops" in printed
