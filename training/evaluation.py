@@ -46,6 +46,7 @@ def evaluate_run(
     device: str = "auto",
     out: Path | None = None,
     progress: bool = False,
+    threads: int | None = None,
 ) -> EvaluationResult:
     """Predict the test side with the run's last checkpoint and both baselines; write and return figures."""
     run = Path(run)
@@ -64,7 +65,7 @@ def evaluate_run(
     norm = Normalisation.from_dict(state["normalisation"])
     baselines = baselines_from_dict(state["baselines"])
     dev = resolve_device(device)
-    set_threads(config.threads)
+    set_threads(config.threads if threads is None else threads)
     precision = Precision.for_device(dev, config)
     model = build_model(config.replace(weights_path=None))
     model.load_state_dict(state["model"])

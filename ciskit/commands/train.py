@@ -26,6 +26,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--device", choices=("cpu", "cuda", "auto"), default=None, help="default: the config's (auto)"
     )
     t.add_argument("--workers", type=int, default=None, help="DataLoader workers (default: the config's)")
+    t.add_argument(
+        "--threads", type=int, default=None, help="torch CPU threads (1 is far faster on a crowded machine)"
+    )
     t.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
     t.add_argument("--progress", action="store_true", help="show progress bars")
     t.set_defaults(handler=_train)
@@ -41,6 +44,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--dataset", type=Path, default=None, help="default: the dataset the run was trained on")
     e.add_argument("--device", choices=("cpu", "cuda", "auto"), default="auto")
     e.add_argument("--out", type=Path, default=None, help="default: RUN/eval")
+    e.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: the run's)")
     e.add_argument("--progress", action="store_true", help="show a progress bar")
     e.set_defaults(handler=_evaluate)
 
@@ -62,6 +66,8 @@ def _train(args: argparse.Namespace) -> int:
         changes["device"] = args.device
     if args.workers is not None:
         changes["num_workers"] = args.workers
+    if args.threads is not None:
+        changes["threads"] = args.threads
     if args.progress:
         changes["progress"] = True
     config = config.replace(**changes)

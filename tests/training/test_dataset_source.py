@@ -94,7 +94,7 @@ def test_cli_trains_resumes_and_evaluates(tmp_path, dataset_root, config_file, c
     )
     assert torch.load(run / CHECKPOINT, weights_only=True)["epoch"] == 2
 
-    assert cli(["evaluate", str(run)]) == 0
+    assert cli(["evaluate", str(run), "--threads", "1"]) == 0
     out = capsys.readouterr().out
     assert "LOffset(i)" in out and "POffset(p) in deg at R(2, 2)" in out and "spot_ridge" in out
     table = read_predictions(run / "eval" / "predictions.parquet")
