@@ -19,7 +19,7 @@ import multiprocessing
 import os
 import time
 import traceback
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
@@ -79,11 +79,14 @@ def run_tasks(
     cpus_per_task: float = 1.0,
     memory_per_task_mb: int | None = None,
     max_retries: int = 1,
+    read_paths: Sequence[str | os.PathLike[str]] = (),
+    write_paths: Sequence[str | os.PathLike[str]] = (),
 ) -> list[TaskResult[T, R]]:
     """Run ``fn`` on every task; results in task order, reported to ``on_result`` as they complete.
 
     ``fn`` and the tasks must be picklable (a module-level function, frozen dataclasses). ``units`` counts
-    work inside a result (e.g. frames of a take) for the progress bar's rate.
+    work inside a result (e.g. frames of a take) for the progress bar's rate. ``read_paths`` and
+    ``write_paths`` are what the workers must see and write: a cluster engine checks them on every node.
     """
     if engine not in ENGINES:
         raise EngineError(f"engine {engine!r} is not available; engines: {', '.join(ENGINES)}")
@@ -105,7 +108,18 @@ def run_tasks(
 
     try:
         if engine == "ray":
-            _run_ray(fn, todo, report, workers, address, cpus_per_task, memory_per_task_mb, max_retries)
+            _run_ray(
+                fn,
+                todo,
+                report,
+                workers,
+                address,
+                cpus_per_task,
+                memory_per_task_mb,
+                max_retries,
+                read_paths,
+                write_paths,
+            )
         elif n_workers == 0:
             for i, task in enumerate(todo):
                 t0 = time.perf_counter()
@@ -131,6 +145,8 @@ def _run_ray(
     cpus_per_task: float,
     memory_per_task_mb: int | None,
     max_retries: int,
+    read_paths: Sequence[str | os.PathLike[str]],
+    write_paths: Sequence[str | os.PathLike[str]],
 ) -> None:
     """Hand the tasks to the Ray backend (ciskit.ray_engine), which reports each one exactly once."""
     try:
@@ -147,7 +163,9 @@ def _run_ray(
     def ray_report(i: int, value: Any, error: str | None, secs: float, attempts: int) -> None:
         report(TaskResult(i, todo[i], value, error, secs, attempts))
 
-    run_ray(fn, todo, ray_report, workers=workers, options=opts)
+    run_ray(
+        fn, todo, ray_report, workers=workers, options=opts, read_paths=read_paths, write_paths=write_paths
+    )
 
 
 def _run_pool(

@@ -32,6 +32,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeVar
 
+from ciskit.engine import EngineError
+
 log = logging.getLogger(__name__)
 
 T = TypeVar("T")
@@ -55,7 +57,7 @@ _LOST_NAMES = (
 )
 
 
-class RayEngineError(RuntimeError):
+class RayEngineError(EngineError):
     """The Ray backend cannot run: no cluster, a node that cannot see the files, resources nobody has."""
 
 
@@ -159,6 +161,7 @@ def ray_session(address: str | None, *, num_cpus: int | None = None) -> Iterator
         if started_here:
             kwargs.update(address="local", num_cpus=num_cpus or os.cpu_count() or 1)
         else:
+            _check_reachable(str(address))
             kwargs.update(address=address)
         t0 = time.perf_counter()
         try:
@@ -176,6 +179,22 @@ def ray_session(address: str | None, *, num_cpus: int | None = None) -> Iterator
     finally:
         if owned:
             ray.shutdown()
+
+
+def _check_reachable(address: str, timeout_s: float = 5.0) -> None:
+    """Fail in seconds where nothing listens at HOST:PORT (ray.init would retry for minutes)."""
+    if "://" in address or address == "auto":
+        return  # Ray Client addresses and "auto" are resolved by Ray itself
+    host, sep, port = address.rpartition(":")
+    if not sep or not port.isdigit():
+        raise RayEngineError(f"Ray address {address!r}: expected HOST:PORT (the head's GCS port), or 'auto'")
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout_s):
+            pass
+    except OSError as exc:
+        raise RayEngineError(
+            f"no Ray head answers at {address}: {exc} (start one with `ray start --head --port {port}`)"
+        ) from exc
 
 
 def _cluster_info(ray: Any, address: str, started_here: bool) -> ClusterInfo:

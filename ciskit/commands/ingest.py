@@ -14,8 +14,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         description="Turn each take of the session folders into WORK_DIR/ingest/{takes,crops,errors}/... "
         "Finished takes with unchanged sources are skipped, so a rerun resumes an interrupted run.",
     )
-    p.add_argument("sessions", nargs="+", type=Path, metavar="SESSION_DIR", help="session folders")
-    p.add_argument("--out", type=Path, required=True, metavar="WORK_DIR", help="the work dir")
+    p.add_argument("sessions", nargs="+", metavar="SESSION_DIR", help="session folders")
+    p.add_argument("--out", required=True, metavar="WORK_DIR", help="the work dir")
     p.add_argument(
         "--workers", type=int, default=None, help="parallel takes (default: half the cores; 0: in-process)"
     )
@@ -51,7 +51,36 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--protocol", default=None, help="override the protocol named in session.yaml (name or YAML file)"
     )
-    p.add_argument("--engine", default="local", help="scheduling engine (local)")
+    p.add_argument(
+        "--engine",
+        choices=("local", "ray"),
+        default="local",
+        help="local: a process pool on this machine (default); ray: a Ray cluster (docs/scale-out.md)",
+    )
+    ray = p.add_argument_group("scale-out (--engine ray)")
+    ray.add_argument(
+        "--address",
+        default=None,
+        metavar="ADDR",
+        help="Ray head HOST:PORT, or 'auto' for the one started on this machine (default: a private local Ray)",
+    )
+    ray.add_argument(
+        "--cpus-per-take", type=float, default=1.0, metavar="N", help="CPUs one take reserves (default 1)"
+    )
+    ray.add_argument(
+        "--memory-per-take-mb",
+        type=float,
+        default=None,
+        metavar="MB",
+        help="memory one take reserves (4K: ~1500)",
+    )
+    p.add_argument(
+        "--max-retries",
+        type=int,
+        default=1,
+        metavar="K",
+        help="reruns of a take whose worker process died (killed, out of memory, node lost); default 1",
+    )
     p.set_defaults(handler=_ingest)
 
 
@@ -64,8 +93,16 @@ def _ingest(args: argparse.Namespace) -> int:
         record_crash,
         write_session_errors,
     )
-    from ciskit.engine import TaskResult, run_tasks
+    from ciskit.engine import EngineError, TaskResult, run_tasks
+    from ciskit.ray_engine import worker_path
     from protocols import load_protocol
+
+    try:  # workers open files by path: refuse s3:// and friends before anything is planned
+        args.sessions = [worker_path(s) for s in args.sessions]
+        args.out = worker_path(args.out)
+    except EngineError as exc:
+        print(f"ciskit ingest: error: {exc}", file=sys.stderr)
+        return 2
 
     opts = IngestOptions(
         every_n=args.every_n,
@@ -100,17 +137,29 @@ def _ingest(args: argparse.Namespace) -> int:
                 file=sys.stderr,
             )
 
-    run_tasks(
-        ingest_take,
-        plan.jobs,
-        workers=args.workers,
-        on_result=collect,
-        progress=args.progress,
-        desc="ingest",
-        units=lambda o: o.frames,
-        unit_name="frames",
-        engine=args.engine,
-    )
+    try:
+        run_tasks(
+            ingest_take,
+            plan.jobs,
+            workers=args.workers,
+            on_result=collect,
+            progress=args.progress,
+            desc="ingest",
+            units=lambda o: o.frames,
+            unit_name="frames",
+            engine=args.engine,
+            address=args.address,
+            cpus_per_task=args.cpus_per_take,
+            memory_per_task_mb=args.memory_per_take_mb,
+            max_retries=args.max_retries,
+            read_paths=args.sessions,
+            write_paths=[args.out],
+        )
+    except EngineError as exc:  # the engine could not run (no cluster, a node without the files)
+        print(
+            f"ciskit ingest: error: {exc}; {len(outcomes)} takes finished, rerun to resume", file=sys.stderr
+        )
+        return 2
     ok = [o for o in outcomes if o.ok]
     failed = [o for o in outcomes if not o.ok]
     frames = sum(o.frames for o in ok)

@@ -70,3 +70,26 @@ def record_failure(u: Unit, message: str) -> UnitOutcome:
     """What the driver records for a unit that raised or whose workers were all lost."""
     write_text_atomic(Path(u.out_dir) / f"{u.key}.failed", message)
     return UnitOutcome(u.key, "failed", os.getpid(), message)
+
+
+def ingest_killed_once(job):  # type: ignore[no-untyped-def]
+    """``capture.ingest_take``, except that the first attempt in a work dir dies mid-take: SIGKILL after
+    the video is decoded and cropped, before the shard is written (the marker file claims the kill).
+    """
+    import capture.ingest as ingest
+
+    marker = Path(job.work_dir) / "killed-once"
+    try:
+        fd = os.open(marker, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+    except FileExistsError:
+        return ingest.ingest_take(job)
+    os.write(fd, job.take_id.encode())
+    os.close(fd)
+    real = ingest.crop_video
+
+    def crop_then_die(*args, **kwargs):  # type: ignore[no-untyped-def]
+        real(*args, **kwargs)
+        os.kill(os.getpid(), signal.SIGKILL)
+
+    ingest.crop_video = crop_then_die  # this worker dies with the patch; no other worker sees it
+    return ingest.ingest_take(job)

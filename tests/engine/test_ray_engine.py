@@ -182,3 +182,29 @@ def test_rerun_after_the_driver_dies_finishes_every_unit_once(ray_head: RayHead,
     for i in range(n):
         assert json.loads((out / f"u{i}.json").read_text()) == {"key": f"u{i}", "value": i, "square": i * i}
     assert not list(out.glob(".*.tmp"))  # the dead driver's in-flight units left nothing visible
+
+
+def test_run_tasks_dispatches_to_ray_with_progress(
+    ray_head: RayHead, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from ciskit.engine import run_tasks
+
+    units = [Unit(str(tmp_path), f"u{i}", i) for i in range(3)] + [
+        Unit(str(tmp_path), "bad", 9, raise_error=True)
+    ]
+    seen: list[int] = []
+    results = run_tasks(
+        square_unit,
+        units,
+        engine="ray",
+        address=ray_head.address,
+        progress=True,
+        desc="squares",
+        on_result=lambda r: seen.append(r.index),
+    )
+    assert [r.ok for r in results] == [True, True, True, False]
+    assert [r.index for r in results] == [0, 1, 2, 3] and sorted(seen) == [0, 1, 2, 3]
+    assert results[3].error is not None and "ValueError" in results[3].error
+    assert results[0].value is not None and results[0].value.status == "ok"
+    err = capsys.readouterr().err
+    assert "squares" in err and "4/4" in err  # the bar counted every unit, failures included
