@@ -279,10 +279,8 @@ def make_loader(
 
     The shuffle order depends only on (seed, epoch), so a resumed run sees the same batches.
     """
-    seed = config.seed * 1000 + epoch
-    stream = _Prepared(
-        source.stream(side, shuffle=shuffle, seed=seed), Prepare(config.input_px, norm), frame_stride
-    )
+    rows = source.stream(side, shuffle=shuffle, seed=config.seed, epoch=epoch)
+    stream = _Prepared(rows, Prepare(config.input_px, norm), frame_stride)
     return DataLoader(
         stream,
         batch_size=config.batch_size,

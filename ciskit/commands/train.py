@@ -72,11 +72,15 @@ def _train(args: argparse.Namespace) -> int:
         changes["progress"] = True
     config = config.replace(**changes)
     config.validate()
-    result = train_model(config, args.out, resume=args.resume)
-    for h in result.history:
+
+    def report(h: dict[str, float]) -> None:
         print(
-            f"epoch {h['epoch']}: loss {h['loss']:.4f}, {h['images']} crops, {h['images_per_s']:.0f} images/s"
+            f"epoch {h['epoch']}/{config.epochs}: loss {h['loss']:.4f}, {h['images']} crops, "
+            f"{h['images_per_s']:.0f} images/s, {h['seconds']:.0f} s",
+            flush=True,
         )
+
+    result = train_model(config, args.out, resume=args.resume, on_epoch=report)
     print(
         f"trained {result.epochs_done}/{config.epochs} epochs into {args.out}; next: ciskit evaluate {args.out}"
     )
@@ -87,7 +91,12 @@ def _evaluate(args: argparse.Namespace) -> int:
     from training import evaluate_run
 
     result = evaluate_run(
-        args.run, dataset=args.dataset, device=args.device, out=args.out, progress=args.progress
+        args.run,
+        dataset=args.dataset,
+        device=args.device,
+        out=args.out,
+        progress=args.progress,
+        threads=args.threads,
     )
     print("\n".join(result.lines))
     print(

@@ -72,7 +72,8 @@ def test_cli_trains_resumes_and_evaluates(tmp_path, dataset_root, config_file, c
         str(config_file),
     ]
     assert cli([*args, "--epochs", "1"]) == 0
-    assert "trained 1/1 epochs" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "epoch 1/1: loss" in printed and "trained 1/1 epochs" in printed
     assert cli(args) == 2  # the run exists
     assert "pass --resume" in capsys.readouterr().err
     # resume from the saved config with more epochs

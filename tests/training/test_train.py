@@ -93,3 +93,58 @@ def test_cuda_is_refused_where_there_is_none(tmp_path, source, tiny_config):
         pytest.skip("a CUDA device is present")
     with pytest.raises(TrainingError, match="no CUDA device"):
         train_model(tiny_config.replace(device="cuda"), tmp_path / "run", source=source)
+
+
+class _CrashingSource:
+    """The synthetic source, except that epoch ``crash_epoch`` breaks off after a few rows (a killed job)."""
+
+    def __init__(self, inner, crash_epoch):
+        self.inner, self.crash_epoch, self.name = inner, crash_epoch, inner.name
+        self.pose_region = None
+
+    def labels(self, side):
+        return self.inner.labels(side)
+
+    def stream(self, side, *, shuffle, seed, epoch=0):
+        rows = self.inner.stream(side, shuffle=shuffle, seed=seed, epoch=epoch)
+        if epoch != self.crash_epoch:
+            return rows
+
+        def broken():
+            for i, row in enumerate(rows):
+                if i == 50:
+                    raise KeyboardInterrupt
+                yield row
+
+        return broken()
+
+
+def test_a_run_killed_mid_epoch_resumes_to_the_same_result(tmp_path, source, tiny_config):
+    config = tiny_config.replace(epochs=2)
+    train_model(config, tmp_path / "straight", source=source)
+    with pytest.raises(KeyboardInterrupt):
+        train_model(config, tmp_path / "killed", source=_CrashingSource(source, crash_epoch=1))
+    assert load_checkpoint(tmp_path / "killed" / CHECKPOINT)["epoch"] == 1  # the finished epoch survived
+    train_model(config, tmp_path / "killed", source=source, resume=True)
+    a = load_checkpoint(tmp_path / "straight" / CHECKPOINT)["model"]
+    b = load_checkpoint(tmp_path / "killed" / CHECKPOINT)["model"]
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_precision_is_float32_on_cpu(tiny_config):
+    from training.train import Precision
+
+    p = Precision.for_device(torch.device("cpu"), tiny_config.replace(amp=True, channels_last=True))
+    assert p.amp_dtype is None and not p.channels_last
+
+
+@pytest.mark.gpu
+def test_cuda_training_with_mixed_precision_and_channels_last(tmp_path, source, tiny_config):
+    if not torch.cuda.is_available():
+        pytest.skip("no CUDA device")
+    from training import evaluate_run
+
+    result = train_model(tiny_config.replace(device="cuda", epochs=2), tmp_path / "run", source=source)
+    assert result.history[-1]["loss"] < result.history[0]["loss"]
+    ev = evaluate_run(tmp_path / "run", source=source, device="cuda")
+    assert ev.metrics["models"]["vgg16"]["overall"]["n_frames"] == source.labels("test").num_rows
