@@ -2,7 +2,7 @@
 
 Makes a 15 s 4K/60 H.264 clip (the astronaut portrait upscaled, drifting, with sensor noise, so JPEG sizes
 are like a real face's, not a flat test card), or takes ``--video``; writes two eye crops per frame as ingest
-does (256 px JPEGs cut from the portrait's eyes); records the take with ``inspection`` and prints the .rrd
+does (128 px JPEGs, ingest's default, cut from the portrait's eyes); records the take with ``inspection`` and prints the .rrd
 size per second of video, split into selfie frames and crops, with the time and peak memory it took.
 
     nice .venv/bin/python benchmarks/inspect_rrd_size.py [--seconds 15] [--frame-step 3] [--video X.mp4]
@@ -54,9 +54,12 @@ def eye_crops(n_frames: int, fps: int, crop_px: int) -> pa.Table:
     rows = []
     rng = np.random.default_rng(1)
     for i in range(n_frames):
-        for eye, (cx, cy) in (("left", (270, 190)), ("right", (200, 195))):
-            x, y = cx + int(rng.integers(-3, 4)), cy + int(rng.integers(-3, 4))
-            crop = cv2.resize(face[y - 24 : y + 24, x - 24 : x + 24], (crop_px, crop_px))
+        # The portrait's eyes (512 px image): the subject's left eye is on the image's right.
+        for eye, (cx, cy) in (("left", (247, 103)), ("right", (204, 100))):
+            x, y = cx + int(rng.integers(-2, 3)), cy + int(rng.integers(-2, 3))
+            crop = cv2.resize(
+                face[y - 10 : y + 10, x - 10 : x + 10], (crop_px, crop_px), interpolation=cv2.INTER_CUBIC
+            )
             rows.append(
                 {
                     "take_id": "bench",
@@ -114,7 +117,7 @@ def main() -> None:
     ap.add_argument("--width", type=int, default=3840)
     ap.add_argument("--height", type=int, default=2160)
     ap.add_argument("--fps", type=int, default=60)
-    ap.add_argument("--crop-px", type=int, default=256)
+    ap.add_argument("--crop-px", type=int, default=128, help="ingest's default crop side")
     ap.add_argument("--frame-step", type=int, default=None, help="default: RecordingOptions' default")
     ap.add_argument("--video", type=Path, default=None, help="use this clip instead of making one")
     ap.add_argument("--keep", type=Path, default=None, help="copy the clip and the whole take's .rrd here")
