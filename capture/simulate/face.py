@@ -244,9 +244,9 @@ def warp_face(face: FaceModel, affine: np.ndarray, size: tuple[int, int]) -> np.
     k = 16
     small = cv2.resize(sharp, (max(1, w // k), max(1, h // k)), interpolation=cv2.INTER_AREA)
     small = cv2.GaussianBlur(small, (0, 0), 3.0)
-    soft = cv2.resize(small, (w, h), interpolation=cv2.INTER_LINEAR).astype(np.float32)
-    alpha = cv2.GaussianBlur(inside, (0, 0), max(1.0, w / 400)).astype(np.float32)[:, :, None] / 255.0
-    return np.clip(sharp * alpha + soft * (1.0 - alpha) + 0.5, 0, 255).astype(np.uint8)
+    soft = cv2.resize(small, (w, h), interpolation=cv2.INTER_LINEAR)
+    alpha = cv2.GaussianBlur(inside, (0, 0), max(1.0, w / 400)).astype(np.float32) / 255.0
+    return np.asarray(cv2.blendLinear(sharp, soft, alpha, 1.0 - alpha), dtype=np.uint8)
 
 
 def _apply(affine: np.ndarray, pts: np.ndarray) -> np.ndarray:

@@ -170,7 +170,8 @@ class PlanarFrame:
     def from_rgb(cls, rgb: np.ndarray, bit_depth: int) -> PlanarFrame:
         h, w = rgb.shape[:2]
         out = cls(w, h, bit_depth)
-        out.y[...], out.u[...], out.v[...] = rgb_to_yuv420(rgb, bit_depth)
+        for y0 in range(0, h, 128):  # in strips: a 4K frame in float would be ~100 MB per temporary
+            out.paste_rgb(rgb[y0 : y0 + 128], 0, y0)
         return out
 
     def copy(self) -> PlanarFrame:
