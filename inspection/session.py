@@ -100,7 +100,9 @@ def record_session(
         sid = session.info.session_id if session else _pick_session(all_rows, session_id, work_dir)
         rows = [r for r in all_rows if r["session_id"] == sid]
         if session is None:
-            found = sources.find_session_dir([*session_dirs, work_dir.parent], sid)
+            # Beside the work dir, as `make demo` lays them out (DEMO_OUT/work, DEMO_OUT/sessions/...).
+            near = [work_dir.parent, work_dir.parent / "sessions"]
+            found = sources.find_session_dir([*session_dirs, *near], sid)
             if found is not None:
                 session = load_session(found)
             else:

@@ -104,6 +104,8 @@ def find_session_dir(candidates: list[Path], session_id: str) -> Path | None:
     from capture.session import SESSION_FILE, SessionError, read_session_info
 
     for cand in candidates:
+        if not cand.is_dir():
+            continue
         dirs = [cand] if (cand / SESSION_FILE).is_file() else sorted(p for p in cand.iterdir() if p.is_dir())
         for d in dirs:
             if not (d / SESSION_FILE).is_file():

@@ -185,8 +185,20 @@ def test_work_dir_alone_finds_its_session_folder(tiny: Fixture, tmp_path: Path) 
     out = tmp_path / "work.rrd"
     summary = record_session(out, work_dir=tiny.work_dir, session_dirs=[tiny.session_dir.parent])
     assert summary.frames[tiny.take_ids[0]] > 0
+    # Found without being told: the sessions folder beside the work dir (make demo's layout).
+    found = record_session(tmp_path / "near.rrd", work_dir=tiny.work_dir, session_dirs=[tmp_path / "nowhere"])
+    assert found.frames == summary.frames
+    (tmp_path / "moved").mkdir()
+    tiny.session_dir.rename(tmp_path / "moved" / "S07-D2")
+    lost = record_session(tmp_path / "lost.rrd", work_dir=tiny.work_dir)
+    assert lost.frames[tiny.take_ids[0]] == 0 and any("--sessions" in n for n in lost.notes)
     out2 = tmp_path / "work2.rrd"
-    summary2 = record_session(out2, work_dir=tiny.work_dir, options=RecordingOptions(log_frames=False))
+    summary2 = record_session(
+        out2,
+        work_dir=tiny.work_dir,
+        session_dirs=[tmp_path / "moved"],
+        options=RecordingOptions(log_frames=False),
+    )
     assert summary2.frames[tiny.take_ids[0]] == 0
     assert summary2.crops[tiny.take_ids[0]] == 2 * FRAMES
 
