@@ -14,7 +14,6 @@ used for measurements is the Y plane itself, mapped the same way to [0, 1].
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -32,6 +31,7 @@ from capture.records import CROP_IRIS_RADII, CROP_SCHEMA, EYES, LIMBUS_RADIUS_MM
 DEFAULT_CROP_PX = 128
 DEFAULT_JPEG_QUALITY = 90
 _MARGIN_PX = 3  # extra stored pixels around the box so the bilinear warp never reads outside it
+NATIVE_MAX_PX = 160  # native-resolution patches larger than this are area-averaged down to it
 
 _SWS_COLORSPACE = {1: "ITU709", 4: "FCC", 5: "ITU601", 6: "ITU601", 7: "SMPTE240M", 9: "BT2020", 10: "BT2020"}
 
@@ -41,12 +41,15 @@ class EyeCrop:
     """One eye crop: RGB uint8 (n, n, 3), luma float32 (n, n) in [0, 1], display orientation.
 
     ``crop_from_display`` is the 2x3 affine taking display pixel coordinates to crop pixel coordinates.
+    ``native_luma`` is the same square at the video's own resolution (float32 in [0, 1], display
+    orientation, at most NATIVE_MAX_PX across): sharpness is judged there, not on the resampled crop.
     """
 
     rgb: np.ndarray
     luma: np.ndarray
     crop_from_display: np.ndarray
     iris_radius_crop_px: float
+    native_luma: np.ndarray | None = None
 
     @property
     def crop_px(self) -> int:
@@ -86,59 +89,124 @@ def _color_range(frame: DecodedFrame) -> str:
 def cut_crop(
     frame: DecodedFrame, x_px: float, y_px: float, radius_px: float, crop_px: int = DEFAULT_CROP_PX
 ) -> EyeCrop | None:
-    """The eye crop around the iris at display (x_px, y_px) of radius ``radius_px``; None if out of frame."""
+    """The eye crop around the iris at display (x_px, y_px) of radius ``radius_px``; None if out of frame.
+
+    The Y plane is warped to the crop and U, V to its half-size chroma grid (one affine map each that
+    also turns stored into display orientation), then only the crop is colour-converted (swscale).
+    """
     orient = frame.orientation
-    if radius_px <= 0 or not crop_box_in_frame(x_px, y_px, radius_px, orient.display_size):
+    if radius_px <= 0 or crop_px % 2 or not crop_box_in_frame(x_px, y_px, radius_px, orient.display_size):
         return None
-    side = CROP_IRIS_RADII * radius_px
-    step = side / crop_px  # display pixels per crop pixel
-    # crop pixel (u, v) centre -> display (x, y): x = x_px + (u - (n - 1) / 2) * step
+    step = CROP_IRIS_RADII * radius_px / crop_px  # display pixels per crop pixel
     c0 = (crop_px - 1) / 2
-    display_from_crop = np.array([[step, 0, x_px - c0 * step], [0, step, y_px - c0 * step], [0, 0, 1.0]])
-    stored_from_display = np.vstack([orient.stored_from_display_matrix(), [0, 0, 1]])
-    stored_from_crop = stored_from_display @ display_from_crop
-    corners = np.array(
-        [
-            [-0.5, -0.5, 1],
-            [crop_px - 0.5, -0.5, 1],
-            [-0.5, crop_px - 0.5, 1],
-            [crop_px - 0.5, crop_px - 0.5, 1],
-        ]
-    )
-    xy = corners @ stored_from_crop[:2].T
-    luma = frame.planes[0]
-    H, W = luma.shape
-    # even-aligned box (4:2:0 chroma), height a multiple of 4 so PyAV's yuv420p array layout is exact
-    x0 = max(0, (math.floor(xy[:, 0].min()) - _MARGIN_PX) // 2 * 2)
-    y0 = max(0, (math.floor(xy[:, 1].min()) - _MARGIN_PX) // 2 * 2)
-    x1 = min(W // 2 * 2, x0 + _round_up(math.ceil(xy[:, 0].max()) + _MARGIN_PX + 1 - x0, 2))
-    y1 = min(H // 4 * 4, y0 + _round_up(math.ceil(xy[:, 1].max()) + _MARGIN_PX + 1 - y0, 4))
-    if (y1 - y0) % 4:
-        y0 = max(0, y1 - _round_up(y1 - y0, 4))
-    bw, bh = x1 - x0, y1 - y0
-    if bw < 2 or bh < 4 or bh % 4:
-        return None
-    box_rgb = _box_to_rgb(frame, x0, y0, bw, bh)
-    box_from_crop = stored_from_crop.copy()
-    box_from_crop[0, 2] -= x0
-    box_from_crop[1, 2] -= y0
-    M = box_from_crop[:2]
+    # crop (u, v) -> display: x = x_px + (u - c0) * step; display -> stored: the orientation's matrix
+    (a, b, tx), (c, d, ty) = orient.stored_from_display_matrix().tolist()
+    ox, oy = x_px - c0 * step, y_px - c0 * step
+    m = (a * step, b * step, a * ox + b * oy + tx, c * step, d * step, c * ox + d * oy + ty)
+    y, u, v = frame.planes
+    H, W = y.shape
+    half = 0.5 * crop_px * step + _MARGIN_PX
+    sx, sy = orient.to_stored(x_px, y_px)
+    x0, y0 = max(0, int(sx - half) & ~1), max(0, int(sy - half) & ~1)
+    x1, y1 = min(W, int(sx + half) + 2), min(H, int(sy + half) + 2)
     flags = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
-    src_rgb, src_luma, M = box_rgb, _luma01(frame, luma[y0:y1, x0:x1]), M
     if step > 2.0:  # shrinking more than 2x: area-average first so the bilinear warp does not alias
-        f = int(step // 2) * 2 if step >= 4 else 2
-        src_rgb = cv2.resize(src_rgb, (bw // f, bh // f), interpolation=cv2.INTER_AREA)
-        src_luma = cv2.resize(src_luma, (bw // f, bh // f), interpolation=cv2.INTER_AREA)
-        S = np.array([[1 / f, 0, (1 / f - 1) / 2], [0, 1 / f, (1 / f - 1) / 2], [0, 0, 1]])
-        M = (S @ np.vstack([M, [0, 0, 1]]))[:2]
-    rgb = cv2.warpAffine(src_rgb, M, (crop_px, crop_px), flags=flags, borderMode=cv2.BORDER_REPLICATE)
-    lum = cv2.warpAffine(src_luma, M, (crop_px, crop_px), flags=flags, borderMode=cv2.BORDER_REPLICATE)
-    crop_from_display = np.linalg.inv(display_from_crop)[:2]
+        return _cut_crop_small(frame, m, (x0, y0, x1, y1), crop_px, step, x_px, y_px)
+    M = np.array([[m[0], m[1], m[2] - x0], [m[3], m[4], m[5] - y0]])
+    yc = cv2.warpAffine(
+        np.ascontiguousarray(y[y0:y1, x0:x1]),
+        M,
+        (crop_px, crop_px),
+        flags=flags,
+        borderMode=cv2.BORDER_REPLICATE,
+    )
+    # chroma sample (i, j) of 4:2:0 sits at luma (2i + 0.5, 2j + 0.5) (centred; phones' "left" siting is
+    # a quarter pixel off, invisible in colour); crop chroma cell (p, q) covers crop pixels 2p..2p+1
+    hx, hy = x0 >> 1, y0 >> 1
+    Mc = np.array(
+        [
+            [m[0], m[1], 0.25 * (m[0] + m[1]) + 0.5 * m[2] - 0.25 - hx],
+            [m[3], m[4], 0.25 * (m[3] + m[4]) + 0.5 * m[5] - 0.25 - hy],
+        ]
+    )  # chroma cell (p, q) is centred on crop pixel (2p + 0.5, 2q + 0.5): x_c = (x_s - 0.5) / 2
+    n2 = crop_px // 2
+    uv = [
+        cv2.warpAffine(
+            np.ascontiguousarray(p[hy : (y1 + 1) >> 1, hx : (x1 + 1) >> 1]),
+            Mc,
+            (n2, n2),
+            flags=flags,
+            borderMode=cv2.BORDER_REPLICATE,
+        )
+        for p in (u, v)
+    ]
+    rgb = _yuv_to_rgb(frame, yc, uv[0], uv[1])
+    inv = 1.0 / step
+    crop_from_display = np.array([[inv, 0.0, -ox * inv], [0.0, inv, -oy * inv]])
+    native = _native_patch(frame, sx, sy, 0.5 * crop_px * step)
+    return EyeCrop(rgb, _luma01(frame, yc), crop_from_display, crop_px / CROP_IRIS_RADII, native)
+
+
+def _native_patch(frame: DecodedFrame, sx: float, sy: float, half: float) -> np.ndarray | None:
+    """The crop's square at the video's own resolution, display orientation, float32 in [0, 1]."""
+    y = frame.planes[0]
+    h = int(half)
+    x0, y0 = int(round(sx)) - h, int(round(sy)) - h
+    if h < 4 or x0 < 0 or y0 < 0 or x0 + 2 * h + 1 > y.shape[1] or y0 + 2 * h + 1 > y.shape[0]:
+        return None
+    box = frame.orientation.rotate(y[y0 : y0 + 2 * h + 1, x0 : x0 + 2 * h + 1])
+    if box.shape[0] > NATIVE_MAX_PX:
+        box = cv2.resize(
+            np.ascontiguousarray(box), (NATIVE_MAX_PX, NATIVE_MAX_PX), interpolation=cv2.INTER_AREA
+        )
+    return _luma01(frame, np.ascontiguousarray(box))
+
+
+def _cut_crop_small(
+    frame: DecodedFrame,
+    m: tuple[float, ...],
+    box: tuple[int, int, int, int],
+    crop_px: int,
+    step: float,
+    x_px: float,
+    y_px: float,
+) -> EyeCrop:
+    """The rare close-up eye (iris radius > ~100 px at 128 px crops): convert the box, area-average, warp."""
+    x0, y0, x1, y1 = box
+    x1, y1 = x0 + ((x1 - x0) & ~1), y0 + ((y1 - y0) & ~3)
+    bw, bh = x1 - x0, y1 - y0
+    rgb_box = _box_to_rgb(frame, x0, y0, bw, bh)
+    luma_box = _luma01(frame, frame.planes[0][y0:y1, x0:x1])
+    f = int(step // 2) * 2 if step >= 4 else 2
+    rgb_box = cv2.resize(rgb_box, (bw // f, bh // f), interpolation=cv2.INTER_AREA)
+    luma_box = cv2.resize(luma_box, (bw // f, bh // f), interpolation=cv2.INTER_AREA)
+    # box pixel -> area-averaged pixel: (p - (f - 1) / 2) / f
+    M = np.array([[m[0], m[1], m[2] - x0 - (f - 1) / 2], [m[3], m[4], m[5] - y0 - (f - 1) / 2]]) / f
+    flags = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
+    rgb = cv2.warpAffine(rgb_box, M, (crop_px, crop_px), flags=flags, borderMode=cv2.BORDER_REPLICATE)
+    lum = cv2.warpAffine(luma_box, M, (crop_px, crop_px), flags=flags, borderMode=cv2.BORDER_REPLICATE)
+    c0, inv = (crop_px - 1) / 2, 1.0 / step
+    crop_from_display = np.array([[inv, 0.0, c0 - x_px * inv], [0.0, inv, c0 - y_px * inv]])
     return EyeCrop(rgb, lum, crop_from_display, crop_px / CROP_IRIS_RADII)
 
 
 def _round_up(v: int, m: int) -> int:
     return -(-v // m) * m
+
+
+def _yuv_to_rgb(frame: DecodedFrame, y: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """RGB uint8 of a small 4:2:0 image with swscale and the stream's own matrix and range."""
+    h, w = y.shape
+    fmt = "yuv420p10le" if frame.bit_depth == 10 else "yuv420p"
+    arr = np.concatenate([y.reshape(-1), u.reshape(-1), v.reshape(-1)]).reshape(h * 3 // 2, w)
+    out = av.VideoFrame.from_ndarray(arr, format=fmt).reformat(
+        format="rgb24",
+        src_colorspace=sws_colorspace(frame),
+        src_color_range=_color_range(frame),
+        dst_color_range="JPEG",
+        threads=1,  # an image this small gains nothing from threads; under a busy decoder they cost ms
+    )
+    return out.to_ndarray()
 
 
 def _box_to_rgb(frame: DecodedFrame, x0: int, y0: int, bw: int, bh: int) -> np.ndarray:
@@ -201,7 +269,12 @@ def crop_video(
     model_path: str | None = None,
     decode_threads: int = 0,
 ) -> CropRows:
-    """Decode ``video`` once: find both eyes per frame, cut, encode and measure their crops."""
+    """Decode ``video`` once: find both eyes per frame, cut, encode and measure their crops.
+
+    Sets OpenCV to one thread for this process: its small per-crop operations only lose time to thread
+    hand-offs while the decoder's threads keep the cores busy (parallelism comes from takes).
+    """
+    cv2.setNumThreads(1)
     finder = EyeFinder(shared_locator(model_path), every_n=every_n)
     cols: dict[str, list] = {name: [] for name in CROP_SCHEMA.names}
     px_per_mm = crop_px_per_mm(crop_px)
@@ -217,7 +290,7 @@ def crop_video(
             if crop is not None:
                 jpeg = encode_crop(crop.rgb, jpeg_quality)
                 lids = (crop.to_crop(st.upper_lid), crop.to_crop(st.lower_lid))  # type: ignore[union-attr]
-                m = measure_crop(crop.luma, lids)
+                m = measure_crop(crop.luma, lids, native=crop.native_luma)
                 crops += 1
             row = {
                 "take_id": take_id,

@@ -219,7 +219,9 @@ def small_copy(frame: DecodedFrame, side_px: int = DETECT_SIDE_PX) -> np.ndarray
     sw, sh = frame.frame.width, frame.frame.height
     s = min(1.0, side_px / max(sw, sh))
     w, h = max(2, round(sw * s)), max(2, round(sh * s))
-    rgb = frame.frame.reformat(width=w, height=h, format="rgb24", interpolation="AREA").to_ndarray()
+    rgb = frame.frame.reformat(
+        width=w, height=h, format="rgb24", interpolation="AREA", threads=1
+    ).to_ndarray()
     return np.ascontiguousarray(frame.orientation.rotate(rgb))
 
 
@@ -227,6 +229,7 @@ REFINE_MIN_RADIUS_PX = 8.0  # below this the limbus is too few pixels to fit; ke
 REFINE_MIN_STEP = 0.03  # the limbus must be at least this luma step (of full scale) to be trusted
 REFINE_TARGET_RADIUS_PX = 10.0
 REFINE_SEARCH_RADII = 0.35
+REFINE_RADII = (0.85, 1.25)  # radii searched, as shares of the locator's radius (it errs by about 15 %)
 _REFINE_ANGLES = np.radians(np.r_[np.linspace(-40, 40, 17), np.linspace(140, 220, 17)])
 
 
@@ -244,11 +247,27 @@ def display_patch(frame: DecodedFrame, x: float, y: float, half: int) -> tuple[n
     return orient.rotate(box).astype(np.float32) / frame.max_value, x0, y0
 
 
-def fit_limbus(frame: DecodedFrame, eye: EyeState) -> tuple[float, float, float] | None:
+def fit_limbus(frame: DecodedFrame, eye: EyeState, passes: int = 2) -> tuple[float, float, float] | None:
+    """(x, y, horizontal radius) of the limbus near ``eye``, in display pixels; None when not trustworthy.
+
+    Runs :func:`fit_limbus_once` ``passes`` times, each search centred on the last result, so an initial
+    guess off by up to about twice the search window still converges.
+    """
+    fit = None
+    for _ in range(passes):
+        again = fit_limbus_once(frame, eye)
+        if again is None:
+            return fit
+        fit = again
+        eye = replace(eye, x_px=fit[0], y_px=fit[1])
+    return fit
+
+
+def fit_limbus_once(frame: DecodedFrame, eye: EyeState) -> tuple[float, float, float] | None:
     """(x, y, horizontal radius) of the limbus near ``eye``, in display pixels; None when not trustworthy.
 
     A Daugman-style search: circles over a grid of centres within REFINE_SEARCH_RADII iris radii and of
-    radii 0.75-1.3 r; the score is the mean radial luma step (dark iris to bright sclera) along the
+    radii 0.85-1.25 r; the score is the radial luma step (dark iris to bright sclera) on the weaker of the two
     lateral arcs (+-40 degrees about horizontal, where the lids do not cover the limbus). Runs on a patch
     resampled so the iris radius is about 10 px, so it costs the same at any resolution (~1 ms).
     """
@@ -268,7 +287,7 @@ def fit_limbus(frame: DecodedFrame, eye: EyeState) -> tuple[float, float, float]
     cx0, cy0 = (eye.x_px - x0 + 0.5) * fs - 0.5, (eye.y_px - y0 + 0.5) * fs - 0.5
     rs = r * fs
     offs = np.arange(-REFINE_SEARCH_RADII * rs, REFINE_SEARCH_RADII * rs + 1e-6, 0.5)
-    radii = np.arange(0.75 * rs, 1.3 * rs, 0.5)
+    radii = np.arange(REFINE_RADII[0] * rs, REFINE_RADII[1] * rs, 0.5)
     ca, sa = np.cos(_REFINE_ANGLES), np.sin(_REFINE_ANGLES)
     gx, gy = np.meshgrid(offs + cx0, offs + cy0)
     cx, cy = gx.reshape(-1, 1, 1), gy.reshape(-1, 1, 1)
@@ -282,8 +301,12 @@ def fit_limbus(frame: DecodedFrame, eye: EyeState) -> tuple[float, float, float]
         cv2.INTER_LINEAR,
         borderMode=cv2.BORDER_REPLICATE,
     )
-    prof = vals.reshape(nc, nr, na).mean(axis=2)
-    step = prof[:, 2:] - prof[:, :-2]  # radial derivative at radii[1:-1]
+    half_na = na // 2  # angles: the right arc first, then the left one
+    arcs = vals.reshape(nc, nr, 2, half_na).mean(axis=3)  # (centres, radii, side)
+    steps = arcs[:, 2:] - arcs[:, :-2]  # radial derivative at radii[1:-1], per side
+    # a limbus has an edge on both sides; a lid, the pupil or iris texture rarely lines up on both (the
+    # weaker side counts most; a little of the stronger one keeps an eye looking into its corner)
+    step = 0.75 * steps.min(axis=2) + 0.25 * steps.max(axis=2)
     score = step.max(axis=1)
     k = int(score.argmax())
     if score[k] < REFINE_MIN_STEP:

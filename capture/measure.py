@@ -16,6 +16,7 @@ import numpy as np
 from capture.records import CROP_IRIS_RADII
 
 REBLUR_TAPS = 9  # Crete-Roffet et al. 2007: re-blur with a 9-tap box filter
+NOISE_SIGMA_PX = 1.0  # Gaussian pre-smoothing (native pixels) so noise does not count as sharp detail
 OVER_LEVEL = 0.98  # luma at or above: saturated
 UNDER_LEVEL = 0.02  # luma at or below: crushed to black
 SPOT_MIN_CONTRAST = 0.35  # (peak - cornea mean) / peak: how far the spot must stand above its cornea
@@ -111,15 +112,27 @@ def _geometry(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, s
     return disc, level, sclera, rho, slice(lo, n - lo)
 
 
-def measure_crop(luma: np.ndarray, lids_crop_px: tuple[np.ndarray, np.ndarray] | None = None) -> CropMeasures:
+def measure_crop(
+    luma: np.ndarray,
+    lids_crop_px: tuple[np.ndarray, np.ndarray] | None = None,
+    native: np.ndarray | None = None,
+) -> CropMeasures:
     """Measure a luma crop (n, n) float32; ``lids_crop_px`` = (upper, lower) lid polylines in crop pixels.
 
-    Sharpness and motion blur use the central square one limbus diameter wide (iris, spot and lid margins);
-    exposure and mean luma the whole crop; the spot is searched within the limbus circle.
+    Sharpness and motion blur use the central square one limbus diameter wide (iris, spot and lid
+    margins) of ``native``, the same square at the video's own resolution, when given (a crop upsampled
+    from a small eye is smooth whatever the blur); else of the crop. Exposure and mean luma use the whole
+    crop; the spot is searched within the limbus circle.
     """
     n = luma.shape[0]
     disc, level_disc, sclera, rho, centre = _geometry(n)
-    sharp = directional_sharpness(np.ascontiguousarray(luma[centre, centre]))
+    if native is not None and native.shape[0] >= 12:
+        _, _, _, _, ncentre = _geometry(native.shape[0])
+        patch = native[ncentre, ncentre]
+    else:
+        patch = luma[centre, centre]
+    # sensor noise is the sharpest thing in a blurred frame: take it out before judging edges
+    sharp = directional_sharpness(cv2.GaussianBlur(np.ascontiguousarray(patch), (0, 0), NOISE_SIGMA_PX))
     base = CropMeasures(
         sharpness=float(sharp.min()),
         motion_blur=motion_blur_score(sharp),

@@ -41,9 +41,11 @@ def test_crop_matches_full_frame_conversion(tmp_path: Path, codec: str) -> None:
     full = frame.frame.to_ndarray(format="rgb24")  # swscale with the frame's own matrix, whole frame
     ref = _reference_crop(full, 150.3, 110.7, 20.0, 96)
     diff = np.abs(crop.rgb.astype(int) - ref.astype(int))[4:-4, 4:-4]
-    # 10 -> 8 bit conversion dithers and chroma is interpolated from a different neighbourhood at the box
-    # edge, so textured 10-bit content differs by a level or two; flat colour is exact (below)
-    assert diff.mean() < (2.0 if codec == "h264" else 3.0), diff.mean()
+    # the crop interpolates chroma on its own half-size grid before the matrix (the reference converts
+    # the whole frame first), and 10 -> 8 bits dithers: on this deliberately colourful texture that is
+    # a few levels; flat colour is exact (test_hlg_crop_keeps_the_bt2020_matrix)
+    assert diff.mean() < 3.5, diff.mean()
+    assert np.median(diff) <= 2
     assert crop.luma.min() >= 0.0 and crop.luma.max() <= 1.0
     assert crop.iris_radius_crop_px == pytest.approx(96 / CROP_IRIS_RADII)
     # the crop's centre pixel maps back to the iris centre

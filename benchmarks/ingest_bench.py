@@ -1,0 +1,166 @@
+"""Ingest throughput against ffmpeg's own decoder, on simulated 4K/60 takes (H.264 and HEVC Main10).
+
+For each codec: the simulator renders one take (``ciskit simulate paper``, field S2, 4K/60); then, in
+the same run and on the same cores, alternately
+
+* ``ffmpeg -benchmark -i TAKE -f null -`` (default threads): frames / its own rtime;
+* ingest of that take in a fresh process (the pure per-take function; ``capture.ingest_take``):
+  frames per second of the frame loop (decode, eyes, crops, measurements), of the whole take (with hashing,
+  probe, the 12 MP AprilTag photo and writing), and the peak RSS, with the RSS after the first tenth of the
+  frames to show memory does not grow with the take.
+
+It prints each run and the medians, and the ratio ingest loop fps / ffmpeg fps (target >= 0.9). Run it
+niced on a quiet machine; it needs a system ffmpeg (``apt-get install ffmpeg``) and says so if missing.
+
+    nice python benchmarks/ingest_bench.py --out bench-output/ingest [--duration-s 3] [--crf 18] [--repeats 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import shutil
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+
+# Runs in a fresh interpreter so its peak RSS is the take's alone (imports included, ~65 MB of it).
+CHILD = r"""
+import json, resource, sys, time
+sys.path.insert(0, sys.argv[1])
+import capture.crops as crops
+from capture import IngestOptions, ingest_take, plan_ingest
+session, work, every_n = sys.argv[2], sys.argv[3], int(sys.argv[4])
+opts = IngestOptions(every_n=every_n, strict=False)
+(job,) = plan_ingest([session], work, strict=False, options=opts).jobs
+crops.shared_locator(None)  # model loading is a once-per-worker cost, not a per-take one
+marks = {}
+real_iter = crops.iter_frames
+def counting_iter(*a, **k):
+    t0 = None
+    for i, f in enumerate(real_iter(*a, **k)):
+        if t0 is None:
+            t0 = marks["loop_start"] = time.perf_counter()
+        if i == 60:
+            marks["rss_60_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+        yield f
+    marks["loop_end"] = time.perf_counter()
+crops.iter_frames = counting_iter
+t0 = time.perf_counter()
+out = ingest_take(job)
+t1 = time.perf_counter()
+print(json.dumps({
+    "status": out.status, "frames": out.frames, "reason": out.reason, "take_s": t1 - t0,
+    "loop_s": marks["loop_end"] - marks["loop_start"],
+    "rss_60_mb": marks.get("rss_60_mb"), "rss_peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+}))
+"""
+
+
+def simulate(out: Path, codec: str, duration_s: float, crf: int) -> Path:
+    """Render one 4K/60 take of field S2 with the simulator; returns its session folder."""
+    if not out.is_dir() or not any(out.glob("*/videos/*.mp4")):
+        cmd = [
+            sys.executable, "-m", "ciskit.cli", "simulate", "paper", "--field", "S2", "--kinds", "position",
+            "--subjects", "1", "--max-takes", "1", "--seed", "11", "--duration-s", str(duration_s),
+            "--codec", codec, "--crf", str(crf), "--out", str(out),
+        ]  # fmt: skip
+        print(f"simulating a {duration_s:g} s 4K/60 {codec} take (crf {crf}) ...", flush=True)
+        subprocess.run(cmd, cwd=REPO, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    return next(p for p in out.iterdir() if (p / "session.yaml").is_file())
+
+
+def ffmpeg_fps(video: Path, frames: int) -> float:
+    res = subprocess.run(
+        ["ffmpeg", "-hide_banner", "-nostdin", "-benchmark", "-i", str(video), "-f", "null", "-"],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    m = re.search(r"rtime=([0-9.]+)s", res.stderr)
+    if not m:
+        raise RuntimeError(f"ffmpeg printed no benchmark line:\n{res.stderr[-2000:]}")
+    return frames / float(m.group(1))
+
+
+def ingest_once(session: Path, work: Path, every_n: int) -> dict:
+    shutil.rmtree(work, ignore_errors=True)
+    res = subprocess.run(
+        [sys.executable, "-c", CHILD, str(REPO), str(session), str(work), str(every_n)],
+        capture_output=True,
+        text=True,
+    )
+    lines = [ln for ln in res.stdout.splitlines() if ln.startswith("{")]
+    if res.returncode or not lines:
+        raise RuntimeError(f"ingest failed ({res.returncode}):\n{res.stderr[-3000:]}")
+    out = json.loads(lines[-1])
+    if out["status"] != "ok":
+        raise RuntimeError(f"ingest of {session} failed: {out}")
+    return out
+
+
+def probe(video: Path) -> tuple[int, float, str]:
+    sys.path.insert(0, str(REPO))
+    from capture.probe import probe_video
+
+    p = probe_video(video)
+    mbps = video.stat().st_size * 8 / p.duration_s / 1e6
+    return p.frame_count, mbps, f"{p.codec} {p.profile} {p.pix_fmt} {p.width}x{p.height} {p.fps:.0f} fps"
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", type=Path, default=REPO / "bench-output" / "ingest")
+    ap.add_argument("--duration-s", type=float, default=3.0)
+    ap.add_argument("--crf", type=int, default=18, help="simulator encoder quality (18: ~phone bitrates)")
+    ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--every-n", type=int, default=30)
+    ap.add_argument("--codecs", default="h264,hevc")
+    args = ap.parse_args()
+    if shutil.which("ffmpeg") is None:
+        print(
+            "ingest_bench: ffmpeg is not installed; it is the null-decode reference.\n"
+            "  Debian/Ubuntu: apt-get update && apt-get install -y ffmpeg",
+            file=sys.stderr,
+        )
+        return 2
+    args.out.mkdir(parents=True, exist_ok=True)
+    summary = []
+    for codec in args.codecs.split(","):
+        session = simulate(args.out / f"sim-{codec}", codec, args.duration_s, args.crf)
+        video = next((session / "videos").glob("*.mp4"))
+        frames, mbps, desc = probe(video)
+        print(f"\n{codec}: {video.name}: {desc}, {frames} frames, {mbps:.0f} Mbit/s")
+        ff, loop, take, rss, rss60 = [], [], [], [], []
+        for i in range(args.repeats):
+            f = ffmpeg_fps(video, frames)
+            r = ingest_once(session, args.out / f"work-{codec}", args.every_n)
+            ff.append(f)
+            loop.append(r["frames"] / r["loop_s"])
+            take.append(r["frames"] / r["take_s"])
+            rss.append(r["rss_peak_mb"])
+            rss60.append(r["rss_60_mb"] or 0.0)
+            print(
+                f"  run {i + 1}: ffmpeg {f:6.1f} fps | ingest loop {loop[-1]:6.1f} fps, whole take "
+                f"{take[-1]:6.1f} fps | ratio {loop[-1] / f:.3f} | RSS {rss60[-1]:.0f} MB at frame 60, "
+                f"peak {rss[-1]:.0f} MB",
+                flush=True,
+            )
+        med = statistics.median
+        summary.append((codec, med(ff), med(loop), med(take), med(loop) / med(ff), max(rss)))
+        time.sleep(1)
+    print(
+        "\ncodec  ffmpeg_fps  ingest_loop_fps  ingest_take_fps  ratio  peak_rss_mb   (medians; target ratio >= 0.9)"
+    )
+    for codec, f, lp, tk, ratio, rss_mb in summary:
+        print(f"{codec:5s}  {f:10.1f}  {lp:15.1f}  {tk:15.1f}  {ratio:5.3f}  {rss_mb:11.0f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,117 @@
+"""Ingest against the simulator's ground truth: eye centres, crop scale, phone pose, blinks and blur.
+
+One simulated session (1920x1080, three short takes with blinks and motion blur, ChArUco photos for the
+intrinsics, 12 MP AprilTag photos) is made once for the module and ingested strictly under a take spec
+that matches it.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pandas as pd
+import pyarrow.parquet as pq
+import pytest
+
+from capture import ingest_take, plan_ingest, read_crops, read_takes, rotation_angle_deg
+from ciskit.cli import main
+from tests.capture.ingest_media import small_protocol
+
+W, H = 1920, 1080
+
+
+@pytest.fixture(scope="module")
+def sim(tmp_path_factory: pytest.TempPathFactory) -> dict:
+    out = tmp_path_factory.mktemp("sim")
+    args = ["simulate", "demo", "--subjects", "1", "--seed", "5", "--width", str(W), "--height", str(H)]
+    args += [
+        "--duration-s",
+        "0.5",
+        "--max-takes",
+        "3",
+        "--blink-rate",
+        "3",
+        "--blur-rate",
+        "3",
+        "--out",
+        str(out),
+    ]
+    assert main(args) == 0
+    session = next(p for p in out.iterdir() if (p / "session.yaml").is_file())
+    work = out / "work"
+    plan = plan_ingest([session], work, protocol=small_protocol(width=W, height=H, min_duration_s=0.4))
+    assert not plan.problems, plan.problems
+    outcomes = [ingest_take(job) for job in plan.jobs]
+    assert all(o.ok for o in outcomes), outcomes
+    truth = json.loads((out / "truth" / session.name / "truth.json").read_text())
+    frames = []
+    for take in truth["takes"]:
+        ours = read_crops(work, f"{session.name}/{take['take_id']}").drop(["crop_jpeg"]).to_pandas()
+        gt = pq.read_table(out / "truth" / session.name / take["truth_table"]).to_pandas()
+        frames.append(ours.merge(gt, on=["frame_index", "eye"], suffixes=("", "_truth")))
+    return {"truth": truth, "frames": pd.concat(frames, ignore_index=True), "work": work}
+
+
+def _valid(df: pd.DataFrame) -> pd.DataFrame:
+    return df[df.eye_in_frame_truth & ~df.blink & ~df.occluded & ~df.motion_blur_truth]
+
+
+def test_eye_centres_within_2_percent_of_inter_ocular_distance(sim: dict) -> None:
+    """Within 2 % in every valid frame of the frontal takes; a turned head looking into the corner of a
+    narrow eye (the yaw +30 take here) is harder: its limbus shows on one side only (docs/ingest.md)."""
+    df = _valid(sim["frames"])
+    assert len(df) >= 20
+    assert df.face_found.all() and df.eye_in_frame.all()
+    err = (
+        np.hypot(df.iris_x_px - df.iris_x_px_truth, df.iris_y_px - df.iris_y_px_truth)
+        / df.inter_ocular_px_truth
+    )
+    frontal = df.take_id.str.contains("-y+00-", regex=False)
+    assert frontal.sum() >= 10
+    assert err[frontal].max() < 0.02, err[frontal].describe()
+    assert err[frontal].median() < 0.01
+    assert err.max() < 0.04, err.describe()
+    assert df.tracked.mean() > 0.5  # and most of those frames were tracked, not detected
+
+
+def test_crop_scale_is_the_truths(sim: dict) -> None:
+    """Crops are normalised by the limbus radius: ours matches the truth's wherever the eye is."""
+    df = _valid(sim["frames"])
+    ratio = df.iris_radius_px / df.iris_radius_px_truth
+    assert ratio.between(0.9, 1.1).all(), ratio.describe()
+    assert ratio.std() < 0.04
+    # the truth's own px/mm inside our crops: constant, whatever the eye's size in the frame
+    px_per_mm = df.iris_radius_px_truth / 5.5 * df.crop_px / (2.6 * df.iris_radius_px)
+    assert (px_per_mm / df.crop_px_per_mm).between(0.9, 1.1).all()
+
+
+def test_phone_pose_within_half_a_degree_and_a_centimetre(sim: dict) -> None:
+    rows = {r["take_id"]: r for r in read_takes(sim["work"]).to_pylist()}
+    checked = 0
+    for take in sim["truth"]["takes"]:
+        row = rows[take["take_id"]]
+        if not take["apriltag"]["in_view"]:
+            assert not row["phone_pose_ok"] and row["phone_pose_reason"] == "no_tag"
+            continue
+        assert row["phone_pose_ok"], row["phone_pose_reason"]
+        cam = take["rear_camera"]
+        R = np.array(row["phone_R_world"]).reshape(3, 3)
+        assert rotation_angle_deg(R.T @ np.array(cam["R_world"])) < 0.5
+        assert np.linalg.norm(np.array(row["phone_C_world_m"]) - np.array(cam["C_world_m"])) < 0.01
+        checked += 1
+    assert checked >= 1
+
+
+def test_blinks_and_blur_show_in_the_measurements(sim: dict) -> None:
+    df = sim["frames"][sim["frames"].eye_in_frame]
+    still = df[~df.blink & ~df.motion_blur_truth & ~df.occluded]
+    blinks = df[df.blink & (df.openness_truth < 0.3)]
+    blurred = df[df.motion_blur_truth & (df.blur_length_px > 6) & ~df.blink]
+    if len(blinks):
+        assert blinks.openness.median() < 0.6 * still.openness.median()
+    if len(blurred):
+        assert blurred.sharpness.median() < still.sharpness.median()
+        assert blurred.motion_blur.median() > still.motion_blur.median()
+    assert len(blinks) + len(blurred) > 0, "the fixture should contain blinks or blur"
+    assert still.spot_present.mean() > 0.9
