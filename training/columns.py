@@ -34,18 +34,41 @@ def label_matrix(labels: pa.Table, columns: Sequence[str]) -> np.ndarray:
 
 def spot_matrix(labels: pa.Table | dict[str, Any]) -> np.ndarray:
     """(N, 5) measured spot features: area, centroid x, y, bbox width, height (crop pixels; NaN if none)."""
-    get = (lambda c: labels.column(c).to_pylist()) if isinstance(labels, pa.Table) else labels.__getitem__
-    area, cx, cy, bbox = (get(c) for c in SPOT)
-    n = len(area)
-    out = np.full((n, 5), np.nan)
-    for i in range(n):
-        out[i, 0] = num(area[i])
-        out[i, 1] = num(cx[i])
-        out[i, 2] = num(cy[i])
+    if isinstance(labels, pa.Table):
+        return _spot_matrix_arrow(labels)
+    area, cx, cy, bbox = (labels[c] for c in SPOT)
+    out = np.full((len(area), 5), np.nan)
+    for i in range(len(area)):
+        out[i, :3] = num(area[i]), num(cx[i]), num(cy[i])
         b = bbox[i]
         if b is not None and len(b) == 4 and all(v is not None for v in b):
             out[i, 3] = float(b[2]) - float(b[0])
             out[i, 4] = float(b[3]) - float(b[1])
+    return out
+
+
+def _spot_matrix_arrow(labels: pa.Table) -> np.ndarray:
+    # Vectorised: the baselines fit on millions of rows.
+    missing = [c for c in SPOT if c not in labels.column_names]
+    if missing:
+        raise TrainingError(f"label table lacks columns {missing}")
+    n = labels.num_rows
+    out = np.full((n, 5), np.nan)
+    for i, c in enumerate(SPOT[:3]):
+        out[:, i] = labels.column(c).to_numpy(zero_copy_only=False).astype(np.float64)
+    bbox = labels.column("spot_bbox").combine_chunks()
+    if pa.types.is_fixed_size_list(bbox.type) and bbox.type.list_size == 4:
+        vals = bbox.values.slice(bbox.offset * 4, n * 4).to_numpy(zero_copy_only=False).astype(np.float64)
+        box = vals.reshape(n, 4)
+        if bbox.null_count:
+            box[np.asarray(bbox.is_null())] = np.nan
+    else:
+        box = np.array(
+            [b if b is not None and len(b) == 4 else [np.nan] * 4 for b in bbox.to_pylist()], dtype=float
+        )
+        box = box.reshape(n, 4)
+    out[:, 3] = box[:, 2] - box[:, 0]
+    out[:, 4] = box[:, 3] - box[:, 1]
     return out
 
 

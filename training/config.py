@@ -56,6 +56,7 @@ class TrainConfig:
     deterministic: bool = False  # CUDA only: deterministic kernels (slower); CPU runs are always repeatable
     # baselines
     ridge_alpha: float = 1.0  # spot-feature regressor's ridge penalty (on standardised features)
+    fit_max_rows: int = 1_000_000  # rows (seeded sample) for target statistics and the baselines' fit
     progress: bool = False  # tqdm bars
     version: int = field(default=CONFIG_VERSION)
 
@@ -82,6 +83,7 @@ class TrainConfig:
             ("threads", self.threads >= 0, "must be >= 0"),
             ("device", self.device in ("cpu", "cuda", "auto"), "must be cpu, cuda or auto"),
             ("ridge_alpha", self.ridge_alpha >= 0, "must be >= 0"),
+            ("fit_max_rows", self.fit_max_rows >= 1, "must be >= 1"),
         ]
         for name, ok, problem in checks:
             if not ok:

@@ -84,8 +84,8 @@ class CropSource:
 
     name = "crops"
 
-    def labels(self, side: str) -> pa.Table:
-        """The side's valid rows, LABEL_COLUMNS only."""
+    def labels(self, side: str, columns: Sequence[str] = LABEL_COLUMNS) -> pa.Table:
+        """The side's valid rows, ``columns`` (of LABEL_COLUMNS) only."""
         raise NotImplementedError
 
     def stream(self, side: str, *, shuffle: bool, seed: int, epoch: int = 0) -> IterableDataset:
@@ -120,8 +120,8 @@ class TableSource(CropSource):
         mask = pa.array([self._side.get(t) == side for t in self.table.column("take_id").to_pylist()])
         return self.table.filter(mask)
 
-    def labels(self, side: str) -> pa.Table:
-        return self._rows(side).select(list(LABEL_COLUMNS))
+    def labels(self, side: str, columns: Sequence[str] = LABEL_COLUMNS) -> pa.Table:
+        return self._rows(side).select(list(columns))
 
     def stream(self, side: str, *, shuffle: bool, seed: int, epoch: int = 0) -> IterableDataset:
         return _TableStream(self._rows(side), shuffle=shuffle, seed=[seed, epoch])
@@ -182,15 +182,14 @@ class DatasetSource(CropSource):
                 f"{self.root}: no split {split!r}; splits are {splits} (make one with `ciskit dataset split`)"
             )
 
-    def labels(self, side: str) -> pa.Table:
+    def labels(self, side: str, columns: Sequence[str] = LABEL_COLUMNS) -> pa.Table:
         _check_side(side)
-        table = self._ds.table(columns=[*LABEL_COLUMNS, "take_uid", "valid"])
-        table = table.filter(pc.equal(table.column("valid"), True))
         split = self._dataset.read_split(self._ds, self.split)
         # take_uid (session/take), not take_id: every subject records the same take ids
-        uids = split.filter(pc.equal(split.column("side"), side)).column("take_uid")
-        table = table.filter(pc.is_in(table.column("take_uid"), value_set=uids.combine_chunks()))
-        return table.select(list(LABEL_COLUMNS))
+        uids = split.filter(pc.equal(split.column("side"), side)).column("take_uid").combine_chunks()
+        # filtered in the scan, so neither take_uid nor unused columns are held for millions of rows
+        wanted = pc.field("valid") & pc.field("take_uid").isin(uids)
+        return self._ds.table(columns=list(columns), filter=wanted)
 
     def stream(self, side: str, *, shuffle: bool, seed: int, epoch: int = 0) -> IterableDataset:
         _check_side(side)

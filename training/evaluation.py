@@ -71,7 +71,7 @@ def evaluate_run(
     model.load_state_dict(state["model"])
     model.to(dev)
 
-    test_labels = source.labels("test")
+    test_labels = source.labels("test", ("frame_index",))
     if test_labels.num_rows == 0:
         raise TrainingError(f"{source.name}: the split's test side has no valid crops")
     loader = make_loader(source, "test", config, norm, shuffle=False, pin_memory=dev.type == "cuda")

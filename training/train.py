@@ -19,12 +19,14 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pyarrow as pa
 import torch
 from torch import nn
 
 from protocols import write_text_atomic
 from training.baselines import baselines_from_dict, baselines_to_dict, fit_baselines
 from training.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state
+from training.columns import AUX, SPOT, TARGETS
 from training.config import TrainConfig, save_config
 from training.data import KEYS, CropSource, DatasetSource, Normalisation, count_rows, make_loader
 from training.errors import TrainingError
@@ -35,6 +37,8 @@ log = logging.getLogger(__name__)
 # Settings a resumed run may change without changing what it computes (epochs extends the schedule).
 RESUMABLE = {"epochs", "device", "num_workers", "threads", "progress", "dataset"}
 CHECKPOINT = Path("checkpoints") / "last.pt"
+# What the target statistics, the baselines and the progress count need of the training labels.
+FIT_COLUMNS = ("frame_index", *TARGETS, *AUX, *SPOT)
 
 
 def set_seeds(seed: int) -> None:
@@ -47,6 +51,14 @@ def set_threads(threads: int) -> None:
     """torch's CPU thread count; 0 leaves torch's default. Results on CPU do not depend on it."""
     if threads > 0 and torch.get_num_threads() != threads:
         torch.set_num_threads(threads)
+
+
+def sample_rows(table: pa.Table, max_rows: int, seed: int) -> pa.Table:
+    """At most ``max_rows`` rows, a seeded sample in table order (the baselines' design matrix is dense)."""
+    if table.num_rows <= max_rows:
+        return table
+    keep = np.sort(np.random.default_rng([seed, 7]).choice(table.num_rows, max_rows, replace=False))
+    return table.take(pa.array(keep))
 
 
 def resolve_device(name: str) -> torch.device:
@@ -270,9 +282,10 @@ def main(
         torch.backends.cudnn.deterministic = config.deterministic
 
     set_seeds(config.seed)
-    train_labels = source.labels("train")
-    norm = Normalisation.from_labels(train_labels)
-    baselines = fit_baselines(train_labels, config.ridge_alpha)
+    train_labels = source.labels("train", FIT_COLUMNS)
+    fit_labels = sample_rows(train_labels, config.fit_max_rows, config.seed)
+    norm = Normalisation.from_labels(fit_labels)
+    baselines = fit_baselines(fit_labels, config.ridge_alpha)
     out.mkdir(parents=True, exist_ok=True)
     save_config(config, out / "config.yaml")
     write_text_atomic(out / "baselines.json", json.dumps(baselines_to_dict(baselines), indent=1) + "\n")

@@ -52,3 +52,30 @@ def test_unfitted_and_empty_are_errors(source):
         SpotRegressor().fit(empty)
     with pytest.raises(TrainingError, match="before fit"):
         SpotRegressor().predict(np.zeros((1, 5)), np.ones((1, 2)))
+
+
+def test_spot_matrix_from_arrow_matches_row_by_row(source):
+    import pyarrow as pa
+
+    labels = source.labels("test").slice(3, 40)
+    rows = {c: labels.column(c).to_pylist() for c in labels.column_names}
+    assert np.array_equal(spot_matrix(labels), spot_matrix(rows), equal_nan=True)
+    with_null = pa.table(
+        {
+            "spot_area_px": pa.array([None, 4.0], pa.float32()),
+            "spot_cx_px": [1.0, 2.0],
+            "spot_cy_px": [3.0, 4.0],
+            "spot_bbox": pa.array([None, [1, 1, 3, 2]], pa.list_(pa.float32(), 4)),
+        }
+    )
+    got = spot_matrix(with_null)
+    assert np.isnan(got[0, [0, 3, 4]]).all() and got[1].tolist() == [4.0, 2.0, 4.0, 2.0, 1.0]
+
+
+def test_baselines_fit_on_a_seeded_sample(source):
+    from training.train import sample_rows
+
+    train = source.labels("train")
+    a, b = sample_rows(train, 100, seed=0), sample_rows(train, 100, seed=0)
+    assert a.num_rows == 100 and a.equals(b) and not a.equals(sample_rows(train, 100, seed=1))
+    assert sample_rows(train, 10**9, seed=0) is train

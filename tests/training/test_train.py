@@ -102,8 +102,8 @@ class _CrashingSource:
         self.inner, self.crash_epoch, self.name = inner, crash_epoch, inner.name
         self.pose_region = None
 
-    def labels(self, side):
-        return self.inner.labels(side)
+    def labels(self, side, *columns):
+        return self.inner.labels(side, *columns)
 
     def stream(self, side, *, shuffle, seed, epoch=0):
         rows = self.inner.stream(side, shuffle=shuffle, seed=seed, epoch=epoch)
