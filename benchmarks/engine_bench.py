@@ -1,11 +1,14 @@
 """Takes per minute of ``ingest_take`` under the local process pool and under Ray, on this machine.
 
-Simulates one session (or uses ``--sessions``), then ingests it from scratch once per configuration:
+Simulates one session (or uses ``--sessions``), then ingests it from scratch in every configuration:
 the local pool with 1 and 2 workers and a private local Ray with 1 and 2 workers (or the cluster at
-``--address``). Prints the Ray start separately from the run, and checks that every configuration
-wrote the same take and crop files (sha256).
+``--address``), ``--repeats`` rounds in turn so that the load of a shared machine spreads over all of
+them; prints the median and best round. The Ray start (``ray.init``) is timed apart from the run.
+Checks that every configuration wrote the same take and crop files (sha256); every run starts from the
+first run's camera calibration, since OpenCV's multithreaded calibration differs in its last digits
+from run to run.
 
-    nice -n 10 .venv/bin/python benchmarks/engine_bench.py --takes 6 --duration-s 2
+    nice -n 10 .venv/bin/python benchmarks/engine_bench.py --takes 6 --duration-s 3 --repeats 3
 """
 
 from __future__ import annotations
@@ -13,6 +16,8 @@ from __future__ import annotations
 import argparse
 import hashlib
 import logging
+import shutil
+import statistics
 import sys
 import tempfile
 import time
@@ -46,7 +51,13 @@ def digest(work: Path) -> dict[str, str]:
     return out
 
 
-def run_one(sessions: list[Path], work: Path, engine: str, workers: int, address: str | None) -> dict:
+def run_one(
+    sessions: list[Path], work: Path, engine: str, workers: int, address: str | None, calibration: Path | None
+) -> dict:
+    if work.exists():
+        shutil.rmtree(work)
+    if calibration is not None:
+        shutil.copytree(calibration, work / "ingest" / "calibration")
     t0 = time.perf_counter()
     plan = plan_ingest(list[Path | str](sessions), work, strict=False)
     plan_s = time.perf_counter() - t0
@@ -87,7 +98,8 @@ def main() -> int:
     ap.add_argument("--takes", type=int, default=6, help="simulated takes (default 6)")
     ap.add_argument("--width", type=int, default=640)
     ap.add_argument("--height", type=int, default=360)
-    ap.add_argument("--duration-s", type=float, default=2.0)
+    ap.add_argument("--duration-s", type=float, default=3.0)
+    ap.add_argument("--repeats", type=int, default=3, help="rounds over all configurations (default 3)")
     ap.add_argument(
         "--configs", default="local:1,local:2,ray:1,ray:2", help="engine:workers, comma-separated"
     )
@@ -99,29 +111,41 @@ def main() -> int:
     sessions = args.sessions or simulate(
         scratch / "sessions", args.takes, args.width, args.height, args.duration_s
     )
-    rows = []
-    for cfg in args.configs.split(","):
-        engine, _, n = cfg.partition(":")
-        rows.append(run_one(sessions, scratch / f"work-{engine}-{n}", engine, int(n or 1), args.address))
-        r = rows[-1]
+    configs = [(e, int(n or 1)) for e, _, n in (c.partition(":") for c in args.configs.split(","))]
+    runs: dict[str, list[dict]] = {f"{e} x{n}": [] for e, n in configs}
+    calibration: Path | None = None
+    for round_i in range(args.repeats):
+        for engine, n in configs:
+            work = scratch / f"work-{engine}-{n}"
+            r = run_one(sessions, work, engine, n, args.address, calibration)
+            if calibration is None:  # every later run starts from the first run's calibration
+                calibration = scratch / "calibration"
+                shutil.rmtree(calibration, ignore_errors=True)
+                shutil.copytree(work / "ingest" / "calibration", calibration)
+            runs[r["config"]].append(r)
+            print(
+                f"  round {round_i + 1}: {r['config']}: {r['ok']}/{r['takes']} takes in {r['run_s']:.1f} s "
+                f"(+{r['start_s']:.1f} s start)",
+                file=sys.stderr,
+                flush=True,
+            )
+    first = next(iter(runs.values()))[0]
+    n_takes = first["takes"]
+    print(f"\n{n_takes} takes, {args.repeats} round(s), in {scratch}")
+    print(f"{'config':<10} {'takes/min':>10} {'best':>7} {'incl. start':>12} {'frames/s':>9} {'start s':>8}")
+    for name, rs in runs.items():
+        tpm = [r["takes_per_min"] for r in rs]
         print(
-            f"  {r['config']}: {r['ok']}/{r['takes']} takes in {r['run_s']:.1f} s",
-            file=sys.stderr,
-            flush=True,
+            f"{name:<10} {statistics.median(tpm):>10.1f} {max(tpm):>7.1f} "
+            f"{statistics.median(r['takes_per_min_with_start'] for r in rs):>12.1f} "
+            f"{statistics.median(r['frames_per_s'] for r in rs):>9.1f} "
+            f"{statistics.median(r['start_s'] for r in rs):>8.1f}"
         )
-    print(
-        f"\n{len(rows[0]['digest']) // 2} takes, {args.width}x{args.height}, {args.duration_s:g} s each; {scratch}"
+    digests = [r["digest"] for rs in runs.values() for r in rs]
+    same = all(d == digests[0] for d in digests) and all(
+        r["ok"] == n_takes for rs in runs.values() for r in rs
     )
-    print(
-        f"{'config':<10} {'takes/min':>10} {'incl. start':>12} {'frames/s':>9} {'run s':>7} {'start s':>8} {'plan s':>7}"
-    )
-    for r in rows:
-        print(
-            f"{r['config']:<10} {r['takes_per_min']:>10.1f} {r['takes_per_min_with_start']:>12.1f} "
-            f"{r['frames_per_s']:>9.1f} {r['run_s']:>7.1f} {r['start_s']:>8.1f} {r['plan_s']:>7.1f}"
-        )
-    same = all(r["digest"] == rows[0]["digest"] for r in rows)
-    print(f"same take and crop files (sha256) in every configuration: {'yes' if same else 'NO'}")
+    print(f"every take ok and the same take and crop files (sha256) in every run: {'yes' if same else 'NO'}")
     return 0 if same else 1
 
 

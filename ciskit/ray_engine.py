@@ -24,7 +24,9 @@ import logging
 import math
 import os
 import re
+import secrets
 import socket
+import sys
 import time
 import urllib.parse
 from collections.abc import Callable, Iterator, Sequence
@@ -127,10 +129,16 @@ def _import_ray(address: str | None) -> Any:
     if is_loopback(address):
         os.environ[_LOOPBACK_ENV] = "0"
         # Already imported (a test, a notebook): the flag is read when an address is resolved.
-        consts = __import__("sys").modules.get("ray._private.ray_constants")
+        consts: Any = sys.modules.get("ray._private.ray_constants")
         if consts is not None:
             consts.ENABLE_RAY_CLUSTER = False
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+    if address in (None, "local") and "ray" not in sys.modules and "RAY_AUTH_MODE" not in os.environ:
+        # A private Ray gets a token of its own, held in this process's environment (the Ray processes
+        # it starts inherit it). Ray's default would write ~/.ray/auth_token, which silently turns on
+        # token auth for every later `ray start` of this user. Ray reads the mode once, at import.
+        os.environ["RAY_AUTH_MODE"] = "token"
+        os.environ["RAY_AUTH_TOKEN"] = secrets.token_hex(32)
     try:
         import ray
     except ImportError as exc:

@@ -9,6 +9,7 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import os
+import secrets
 import shutil
 import signal
 import socket
@@ -24,6 +25,12 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[2]
 RAY = Path(sys.executable).with_name("ray")
+
+# Token authentication with a token of this test session only, set before Ray is first imported (Ray
+# reads the mode once, at import). Without it, Ray 2.60 turns token auth on for `ray start` whenever
+# ~/.ray/auth_token exists, and the tests' scratch HOME would not have that token.
+os.environ["RAY_AUTH_MODE"] = "token"
+os.environ["RAY_AUTH_TOKEN"] = secrets.token_hex(32)
 
 
 @dataclass(frozen=True)
@@ -84,6 +91,7 @@ def _stop(proc: subprocess.Popen[bytes], sid: int) -> None:
 def ray_head() -> Iterator[RayHead]:
     """A Ray head with 2 CPUs on 127.0.0.1 for the session (skipped where Ray is not installed)."""
     pytest.importorskip("ray")
+    assert os.environ.get("RAY_AUTH_TOKEN"), "RAY_AUTH_TOKEN was removed before the head started"
     temp_dir = Path(tempfile.mkdtemp(prefix="ciskit-ray-", dir="/tmp"))  # short: socket paths < 108 chars
     port = _free_port()
     cmd = [str(RAY), "start", "--head", "--block", "--node-ip-address", "127.0.0.1", "--port", str(port)]
@@ -95,6 +103,7 @@ def ray_head() -> Iterator[RayHead]:
         "--dashboard-agent-grpc-port",
         "--metrics-export-port",
         "--runtime-env-agent-port",
+        "--dashboard-port",  # the minimal dashboard process still binds one (8265 unless told)
     ):
         cmd += [flag, str(_free_port())]
     log = open(temp_dir / "head.log", "wb")  # noqa: SIM115 (closed at teardown)

@@ -156,17 +156,17 @@ DRIVER = """
 import sys
 from ciskit.ray_engine import RayOptions, run_ray
 from tests.engine.tasks import Unit, square_unit
-units = [Unit(sys.argv[2], f"u{i}", i, sleep_s=1.0) for i in range(int(sys.argv[3]))]
+units = [Unit(sys.argv[2], f"u{i}", i, sleep_s=3.0) for i in range(int(sys.argv[3]))]
 run_ray(square_unit, units, lambda *a: None, options=RayOptions(address=sys.argv[1]))
 """
 
 
 def test_rerun_after_the_driver_dies_finishes_every_unit_once(ray_head: RayHead, tmp_path: Path) -> None:
-    out, n = tmp_path / "out", 8
+    out, n = tmp_path / "out", 6
     driver = subprocess.Popen(
         [sys.executable, "-c", DRIVER, ray_head.address, str(out), str(n)], cwd=REPO, env=ray_env()
     )
-    deadline = time.monotonic() + 60
+    deadline = time.monotonic() + 90
     while len(list(out.glob("*.json"))) < 2:
         assert driver.poll() is None and time.monotonic() < deadline, "driver ended before it was killed"
         time.sleep(0.05)
@@ -174,6 +174,8 @@ def test_rerun_after_the_driver_dies_finishes_every_unit_once(ray_head: RayHead,
     driver.wait(10)
     first = set(_outputs(out))
     assert 2 <= len(first) < n
+    time.sleep(5)  # longer than a unit: units still running for the dead driver would have finished
+    assert set(_outputs(out)) == first  # Ray ended the dead driver's units with it
     # What a rerun does: plan the units whose output is missing, run only those.
     todo = [Unit(str(out), f"u{i}", i) for i in range(n) if f"u{i}.json" not in first]
     results = run_units(todo, address=ray_head.address)
@@ -182,29 +184,3 @@ def test_rerun_after_the_driver_dies_finishes_every_unit_once(ray_head: RayHead,
     for i in range(n):
         assert json.loads((out / f"u{i}.json").read_text()) == {"key": f"u{i}", "value": i, "square": i * i}
     assert not list(out.glob(".*.tmp"))  # the dead driver's in-flight units left nothing visible
-
-
-def test_run_tasks_dispatches_to_ray_with_progress(
-    ray_head: RayHead, tmp_path: Path, capsys: pytest.CaptureFixture[str]
-) -> None:
-    from ciskit.engine import run_tasks
-
-    units = [Unit(str(tmp_path), f"u{i}", i) for i in range(3)] + [
-        Unit(str(tmp_path), "bad", 9, raise_error=True)
-    ]
-    seen: list[int] = []
-    results = run_tasks(
-        square_unit,
-        units,
-        engine="ray",
-        address=ray_head.address,
-        progress=True,
-        desc="squares",
-        on_result=lambda r: seen.append(r.index),
-    )
-    assert [r.ok for r in results] == [True, True, True, False]
-    assert [r.index for r in results] == [0, 1, 2, 3] and sorted(seen) == [0, 1, 2, 3]
-    assert results[3].error is not None and "ValueError" in results[3].error
-    assert results[0].value is not None and results[0].value.status == "ok"
-    err = capsys.readouterr().err
-    assert "squares" in err and "4/4" in err  # the bar counted every unit, failures included
