@@ -41,22 +41,27 @@ opts = IngestOptions(every_n=every_n, strict=False)
 crops.shared_locator(None)  # model loading is a once-per-worker cost, not a per-take one
 marks = {}
 real_iter = crops.iter_frames
+def cpu():
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
 def counting_iter(*a, **k):
     t0 = None
     for i, f in enumerate(real_iter(*a, **k)):
         if t0 is None:
             t0 = marks["loop_start"] = time.perf_counter()
+            marks["cpu_start"] = cpu()
         if i == 60:
             marks["rss_60_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
         yield f
     marks["loop_end"] = time.perf_counter()
+    marks["cpu_end"] = cpu()
 crops.iter_frames = counting_iter
 t0 = time.perf_counter()
 out = ingest_take(job)
 t1 = time.perf_counter()
 print(json.dumps({
     "status": out.status, "frames": out.frames, "reason": out.reason, "take_s": t1 - t0,
-    "loop_s": marks["loop_end"] - marks["loop_start"],
+    "loop_s": marks["loop_end"] - marks["loop_start"], "loop_cpu_s": marks["cpu_end"] - marks["cpu_start"],
     "rss_60_mb": marks.get("rss_60_mb"), "rss_peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
 }))
 """
@@ -75,17 +80,39 @@ def simulate(out: Path, codec: str, duration_s: float, crf: int) -> Path:
     return next(p for p in out.iterdir() if (p / "session.yaml").is_file())
 
 
-def ffmpeg_fps(video: Path, frames: int) -> float:
+def transcode_hevc(h264_session: Path, out: Path, bitrate: str) -> Path:
+    """A copy of the simulated H.264 session whose video is re-encoded to HEVC Main10, HLG-tagged, at a
+    phone-like bitrate (the simulator's own HEVC at a given CRF comes out far below a phone's)."""
+    if out.is_dir() and any(out.glob("videos/*.mp4")):
+        return out
+    shutil.rmtree(out, ignore_errors=True)
+    shutil.copytree(h264_session, out)
+    for video in (out / "videos").glob("*.mp4"):
+        tmp = video.with_name(".hevc.mp4")
+        cmd = [
+            "ffmpeg", "-v", "error", "-y", "-i", str(video), "-c:v", "libx265", "-preset", "ultrafast",
+            "-b:v", bitrate, "-pix_fmt", "yuv420p10le", "-x265-params",
+            "log-level=error:colorprim=bt2020:transfer=arib-std-b67:colormatrix=bt2020nc:range=limited",
+            "-color_primaries", "bt2020", "-color_trc", "arib-std-b67", "-colorspace", "bt2020nc", str(tmp),
+        ]  # fmt: skip
+        print(f"transcoding {video.name} to HEVC Main10 HLG at {bitrate} ...", flush=True)
+        subprocess.run(cmd, check=True)
+        tmp.replace(video)
+    return out
+
+
+def ffmpeg_fps(video: Path, frames: int) -> tuple[float, float]:
+    """(fps from ffmpeg's own rtime, CPU ms per frame from its utime + stime)."""
     res = subprocess.run(
         ["ffmpeg", "-hide_banner", "-nostdin", "-benchmark", "-i", str(video), "-f", "null", "-"],
         capture_output=True,
         text=True,
         check=True,
     )
-    m = re.search(r"rtime=([0-9.]+)s", res.stderr)
+    m = re.search(r"utime=([0-9.]+)s stime=([0-9.]+)s rtime=([0-9.]+)s", res.stderr)
     if not m:
         raise RuntimeError(f"ffmpeg printed no benchmark line:\n{res.stderr[-2000:]}")
-    return frames / float(m.group(1))
+    return frames / float(m.group(3)), 1000 * (float(m.group(1)) + float(m.group(2))) / frames
 
 
 def ingest_once(session: Path, work: Path, every_n: int) -> dict:
@@ -121,6 +148,11 @@ def main() -> int:
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--every-n", type=int, default=30)
     ap.add_argument("--codecs", default="h264,hevc")
+    ap.add_argument(
+        "--hevc-bitrate",
+        default="50M",
+        help="also measure the H.264 take re-encoded to HEVC Main10 HLG at this bitrate ('' to skip)",
+    )
     args = ap.parse_args()
     if shutil.which("ffmpeg") is None:
         print(
@@ -131,34 +163,45 @@ def main() -> int:
         return 2
     args.out.mkdir(parents=True, exist_ok=True)
     summary = []
-    for codec in args.codecs.split(","):
-        session = simulate(args.out / f"sim-{codec}", codec, args.duration_s, args.crf)
+    codecs = args.codecs.split(",") + ([f"hevc@{args.hevc_bitrate}"] if args.hevc_bitrate else [])
+    for codec in codecs:
+        if codec.startswith("hevc@"):
+            base = simulate(args.out / "sim-h264", "h264", args.duration_s, args.crf)
+            session = transcode_hevc(
+                base, args.out / f"sim-{codec.replace('@', '-')}" / base.name, args.hevc_bitrate
+            )
+        else:
+            session = simulate(args.out / f"sim-{codec}", codec, args.duration_s, args.crf)
         video = next((session / "videos").glob("*.mp4"))
         frames, mbps, desc = probe(video)
         print(f"\n{codec}: {video.name}: {desc}, {frames} frames, {mbps:.0f} Mbit/s")
-        ff, loop, take, rss, rss60 = [], [], [], [], []
+        ff, loop, take, rss, rss60, ff_cpu, in_cpu = [], [], [], [], [], [], []
         for i in range(args.repeats):
-            f = ffmpeg_fps(video, frames)
-            r = ingest_once(session, args.out / f"work-{codec}", args.every_n)
+            f, f_cpu = ffmpeg_fps(video, frames)
+            r = ingest_once(session, args.out / f"work-{codec.replace('@', '-')}", args.every_n)
             ff.append(f)
+            ff_cpu.append(f_cpu)
+            in_cpu.append(1000 * r["loop_cpu_s"] / r["frames"])
             loop.append(r["frames"] / r["loop_s"])
             take.append(r["frames"] / r["take_s"])
             rss.append(r["rss_peak_mb"])
             rss60.append(r["rss_60_mb"] or 0.0)
             print(
                 f"  run {i + 1}: ffmpeg {f:6.1f} fps | ingest loop {loop[-1]:6.1f} fps, whole take "
-                f"{take[-1]:6.1f} fps | ratio {loop[-1] / f:.3f} | RSS {rss60[-1]:.0f} MB at frame 60, "
-                f"peak {rss[-1]:.0f} MB",
+                f"{take[-1]:6.1f} fps | ratio {loop[-1] / f:.3f} | CPU per frame: ffmpeg {f_cpu:.1f} ms, "
+                f"ingest {in_cpu[-1]:.1f} ms | RSS {rss60[-1]:.0f} MB at frame 60, peak {rss[-1]:.0f} MB",
                 flush=True,
             )
         med = statistics.median
-        summary.append((codec, med(ff), med(loop), med(take), med(loop) / med(ff), max(rss)))
+        summary.append(
+            (codec, med(ff), med(loop), med(take), med(loop) / med(ff), med(ff_cpu) / med(in_cpu), max(rss))
+        )
         time.sleep(1)
     print(
-        "\ncodec  ffmpeg_fps  ingest_loop_fps  ingest_take_fps  ratio  peak_rss_mb   (medians; target ratio >= 0.9)"
+        "\ncodec      ffmpeg_fps  ingest_loop_fps  ingest_take_fps  ratio  peak_rss_mb   (medians; target ratio >= 0.9)"
     )
     for codec, f, lp, tk, ratio, rss_mb in summary:
-        print(f"{codec:5s}  {f:10.1f}  {lp:15.1f}  {tk:15.1f}  {ratio:5.3f}  {rss_mb:11.0f}")
+        print(f"{codec:9s}  {f:10.1f}  {lp:15.1f}  {tk:15.1f}  {ratio:5.3f}  {rss_mb:11.0f}")
     return 0
 
 

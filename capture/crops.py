@@ -14,6 +14,7 @@ used for measurements is the Y plane itself, mapped the same way to [0, 1].
 
 from __future__ import annotations
 
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -279,45 +280,64 @@ def crop_video(
     cols: dict[str, list] = {name: [] for name in CROP_SCHEMA.names}
     px_per_mm = crop_px_per_mm(crop_px)
     frames = crops = 0
-    for frame in iter_frames(video, threads=decode_threads):
-        found = finder.locate(frame)
-        iod = found.inter_ocular_px
-        for eye in EYES:
-            st = found.eyes.get(eye)
-            crop = cut_crop(frame, st.x_px, st.y_px, st.radius_px, crop_px) if st is not None else None
-            m: CropMeasures | None = None
-            jpeg = None
-            if crop is not None:
-                jpeg = encode_crop(crop.rgb, jpeg_quality)
-                lids = (crop.to_crop(st.upper_lid), crop.to_crop(st.lower_lid))  # type: ignore[union-attr]
-                m = measure_crop(crop.luma, lids, native=crop.native_luma)
-                crops += 1
-            row = {
-                "take_id": take_id,
-                "session_id": session_id,
-                "frame_index": frame.index,
-                "time_s": frame.time_s,
-                "eye": eye,
-                "face_found": found.face_found,
-                "face_score": found.face_score,
-                "eye_in_frame": crop is not None,
-                "tracked": not found.detected,
-                "iris_x_px": st.x_px if st else None,
-                "iris_y_px": st.y_px if st else None,
-                "iris_radius_px": st.radius_px if st else None,
-                "inter_ocular_px": iod,
-                "openness": st.openness if st else None,
-                "blink_score": st.blink_score if st else None,
-                "crop_jpeg": jpeg,
-                "crop_px": crop_px if crop is not None else None,
-                "crop_px_per_mm": px_per_mm if crop is not None else None,
-                **_measure_columns(m),
-            }
-            for k, v in row.items():
-                cols[k].append(v)
-        frames += 1
+    # JPEG and measurements run on a helper thread (OpenCV and simplejpeg release the GIL), so they use
+    # cycles the decoder leaves idle instead of holding up the next frame; at most _PENDING crops wait.
+    finishing: list[tuple[int, Future[tuple[bytes, CropMeasures]]]] = []
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="crop-finish") as pool:
+        for frame in iter_frames(video, threads=decode_threads):
+            found = finder.locate(frame)
+            iod = found.inter_ocular_px
+            for eye in EYES:
+                st = found.eyes.get(eye)
+                crop = cut_crop(frame, st.x_px, st.y_px, st.radius_px, crop_px) if st is not None else None
+                if crop is not None and st is not None:
+                    lids = (crop.to_crop(st.upper_lid), crop.to_crop(st.lower_lid))
+                    finishing.append(
+                        (len(cols["take_id"]), pool.submit(_finish_crop, crop, lids, jpeg_quality))
+                    )
+                    if len(finishing) - _PENDING >= 0 and not finishing[-_PENDING][1].done():
+                        finishing[-_PENDING][1].result()  # bound the crops held in memory
+                    crops += 1
+                row = {
+                    "take_id": take_id,
+                    "session_id": session_id,
+                    "frame_index": frame.index,
+                    "time_s": frame.time_s,
+                    "eye": eye,
+                    "face_found": found.face_found,
+                    "face_score": found.face_score,
+                    "eye_in_frame": crop is not None,
+                    "tracked": not found.detected,
+                    "iris_x_px": st.x_px if st else None,
+                    "iris_y_px": st.y_px if st else None,
+                    "iris_radius_px": st.radius_px if st else None,
+                    "inter_ocular_px": iod,
+                    "openness": st.openness if st else None,
+                    "blink_score": st.blink_score if st else None,
+                    "crop_jpeg": None,
+                    "crop_px": crop_px if crop is not None else None,
+                    "crop_px_per_mm": px_per_mm if crop is not None else None,
+                    **_measure_columns(None),
+                }
+                for k, v in row.items():
+                    cols[k].append(v)
+            frames += 1
+        for i, fut in finishing:
+            jpeg, m = fut.result()
+            cols["crop_jpeg"][i] = jpeg
+            for k, v in _measure_columns(m).items():
+                cols[k][i] = v
     table = pa.Table.from_pydict(cols, schema=CROP_SCHEMA)
     return CropRows(table, frames, crops, finder.stats)
+
+
+_PENDING = 64
+
+
+def _finish_crop(
+    crop: EyeCrop, lids: tuple[np.ndarray, np.ndarray], quality: int
+) -> tuple[bytes, CropMeasures]:
+    return encode_crop(crop.rgb, quality), measure_crop(crop.luma, lids, native=crop.native_luma)
 
 
 def _measure_columns(m: CropMeasures | None) -> dict[str, object]:
