@@ -68,6 +68,8 @@ FRONT_HFOV_DEG = 80.0  # across the long side of the front camera's frame
 GAZE_STEP_DEG = 0.6
 MAX_EYE_IN_HEAD_DEG = 45.0
 LID_FOLLOW_DEG = 20.0
+SELFIE_DISTANCE_M = 0.35
+WALL_CLEARANCE_M = 0.10  # the phone stays this far (less 3 cm of jitter) from the wall
 
 TRUTH_SCHEMA = pa.schema(
     [
@@ -168,7 +170,9 @@ def take_geometry(job: TakeJob) -> TakeGeometry:
     fs = proto.field_spec(t.field)
     x, z = fs.position_m(t.region_row, t.region_col, t.position, proto.grid, proto.positions)
     pose = SubjectPose(x, z, job.height_m, t.yaw_deg, t.pitch_deg, proto.poses.roll_deg)
-    phone = selfie_phone_pose(pose, job.rng(RNG_PHONE))
+    # Arm's length is 35 cm, but nobody holds a phone against the screen: near the wall it comes closer.
+    distance = min(SELFIE_DISTANCE_M, pose.position_z_m - WALL_CLEARANCE_M)
+    phone = selfie_phone_pose(pose, job.rng(RNG_PHONE), distance_m=distance)
     w, h = job.video.display_size
     if w > h:  # a landscape clip: the phone is held sideways, its top (and cameras) to the subject's left
         turn = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])

@@ -37,7 +37,9 @@ def _angle_deg(A: np.ndarray, B: np.ndarray) -> float:
 
 @pytest.fixture(scope="module")
 def detector() -> pupil_apriltags.Detector:
-    return pupil_apriltags.Detector(families="tag36h11", quad_decimate=2.0)
+    # nthreads=1 corrupts libapriltag's heap on large photos of a noisy wall without a tag (3.1.0, seen
+    # here as segfaults in Detector.__del__); two threads do not.
+    return pupil_apriltags.Detector(families="tag36h11", quad_decimate=2.0, nthreads=2)
 
 
 @pytest.mark.parametrize(
