@@ -15,7 +15,6 @@ import hashlib
 import importlib.metadata
 import logging
 import math
-import threading
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -69,8 +68,6 @@ class FaceLandmarks:
 
     ``detect(rgb)`` returns (478, 3) landmarks in pixels (x, y, z scaled like x) or None without a face.
     """
-
-    _lock = threading.Lock()
 
     def __init__(self, model_path: Path | None = None):
         try:
@@ -489,27 +486,6 @@ def blink_openness(phase: float) -> float:
         return 0.0
     x = (phase - 0.45) / 0.55
     return float(x * x * (3 - 2 * x))
-
-
-def motion_blur_kernel(length_px: float, angle_deg: float) -> np.ndarray:
-    """A normalised line kernel (odd square) of ``length_px`` at ``angle_deg``, centred (no net shift)."""
-    size = int(math.ceil(length_px)) | 1
-    ss = 4
-    big = np.zeros((size * ss, size * ss), np.uint8)
-    c = (size * ss - 1) / 2
-    dx, dy = math.cos(math.radians(angle_deg)), math.sin(math.radians(angle_deg))
-    h = (length_px * ss - ss) / 2
-    p0 = (int(round(c - h * dx)), int(round(c - h * dy)))
-    p1 = (int(round(c + h * dx)), int(round(c + h * dy)))
-    cv2.line(big, p0, p1, 255, thickness=ss, lineType=cv2.LINE_AA)
-    k = cv2.resize(big, (size, size), interpolation=cv2.INTER_AREA).astype(np.float32)
-    # Re-centre exactly: the blurred eye must stay where the truth says.
-    ys, xs = np.mgrid[0:size, 0:size]
-    total = float(k.sum())
-    cx, cy = float((k * xs).sum()) / total, float((k * ys).sum()) / total
-    shift = np.array([[1, 0, (size - 1) / 2 - cx], [0, 1, (size - 1) / 2 - cy]], np.float32)
-    centred = np.asarray(cv2.warpAffine(k, shift, (size, size)), dtype=np.float32)
-    return centred / centred.sum()
 
 
 def stroke_mask(

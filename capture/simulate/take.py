@@ -35,7 +35,6 @@ from capture.simulate.face import (
     blink_openness,
     composite_eye,
     face_affine,
-    motion_blur_kernel,
     plan_events,
     stroke_mask,
     warp_face,
@@ -59,7 +58,7 @@ from capture.simulate.tagphoto import (
     render_tag_photo,
     world_to_camera,
 )
-from capture.simulate.video import PlanarFrame, VideoSpec, VideoWriter
+from capture.simulate.video import PlanarFrame, SensorNoise, VideoSpec, VideoWriter, motion_blur_frame
 from protocols import PlannedTake, Protocol, atomic_path, write_bytes_atomic
 
 log = logging.getLogger(__name__)
@@ -380,7 +379,7 @@ def simulate_take(job: TakeJob, face: FaceModel) -> dict[str, Any]:
     rng_ev = job.rng(RNG_EVENTS + 100)
     occl_cache: dict[tuple[int, str], tuple[float, np.ndarray | None]] = {}
 
-    sensor = _SensorNoise(W, H, spec.bit_depth, job.noise_sigma, job.rng(RNG_NOISE))
+    sensor = SensorNoise(W, H, spec.bit_depth, job.noise_sigma, job.rng(RNG_NOISE))
     static_frame = PlanarFrame.from_rgb(static, spec.bit_depth)
     del static
 
@@ -439,7 +438,7 @@ def simulate_take(job: TakeJob, face: FaceModel) -> dict[str, Any]:
             iod = float(np.hypot(iris["left"][0] - iris["right"][0], iris["left"][1] - iris["right"][1]))
             rows["inter_ocular_px"] += [iod, iod]
             if blur is not None:
-                _motion_blur(frame, blur_len, blur.angle_deg)
+                motion_blur_frame(frame, blur_len, blur.angle_deg)
             sensor.add_to(frame)
             writer.write_planar(frame, float(times[i]))
 
@@ -460,50 +459,6 @@ def simulate_take(job: TakeJob, face: FaceModel) -> dict[str, Any]:
         },
     )
     return record
-
-
-class _SensorNoise:
-    """Per-frame sensor noise: one padded noise field per plane, read at a random offset each frame.
-
-    Drawing fresh Gaussian noise for every 4K frame would cost more than encoding it; shifted windows of
-    one field look the same to any measurement of a single frame.
-    """
-
-    PAD = 16
-
-    def __init__(self, w: int, h: int, bit_depth: int, sigma: float, rng: np.random.Generator):
-        self.rng = rng
-        self.top = (1 << bit_depth) - 1
-        scale = 1 << (bit_depth - 8)
-        dtype = np.int16 if bit_depth > 8 else np.int8
-        cv2.setRNGSeed(int(rng.integers(0, 2**31 - 1)))
-        p = self.PAD
-        self.fields = []
-        for fw, fh, sd in ((w, h, sigma), (w // 2, h // 2, sigma / 2), (w // 2, h // 2, sigma / 2)):
-            f = np.empty((fh + 2 * p, fw + 2 * p), dtype)
-            cv2.randn(f, np.zeros(1), np.full(1, float(sd * scale)))
-            self.fields.append(f)
-        self.sigma = sigma
-
-    def add_to(self, frame: PlanarFrame) -> None:
-        if self.sigma <= 0:
-            return
-        depth = cv2.CV_16U if frame.bit_depth > 8 else cv2.CV_8U
-        for plane, field in zip(frame.planes, self.fields):
-            ox, oy = (int(v) for v in self.rng.integers(0, 2 * self.PAD, 2))
-            h, w = plane.shape
-            noisy = cv2.add(plane, field[oy : oy + h, ox : ox + w], dtype=depth)
-            if frame.bit_depth > 8:
-                noisy = np.minimum(noisy, self.top)
-            plane[...] = noisy
-
-
-def _motion_blur(frame: PlanarFrame, length_px: float, angle_deg: float) -> None:
-    """Linear motion blur over the whole frame, in place; chroma planes get the half-size kernel."""
-    k_full = motion_blur_kernel(length_px, angle_deg)
-    k_half = motion_blur_kernel(max(1.0, length_px / 2), angle_deg)
-    for plane, k in zip(frame.planes, (k_full, k_half, k_half)):
-        plane[...] = cv2.filter2D(plane, -1, k, borderType=cv2.BORDER_REFLECT_101)
 
 
 def _in_frame(xy: tuple[float, float], r: float, w: int, h: int) -> bool:

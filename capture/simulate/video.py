@@ -9,11 +9,13 @@ from __future__ import annotations
 
 import fractions
 import logging
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
 
 import av
+import cv2
 import numpy as np
 from av.video.reformatter import ColorPrimaries, ColorRange, Colorspace, ColorTrc
 
@@ -319,3 +321,71 @@ class VideoWriter:
             self.close()
         else:
             self.abort()
+
+
+# --- camera effects on frames -----------------------------------------------------------------------
+
+
+def motion_blur_kernel(length_px: float, angle_deg: float) -> np.ndarray:
+    """A normalised line kernel (odd square) of ``length_px`` at ``angle_deg``, centred (no net shift)."""
+    size = int(math.ceil(length_px)) | 1
+    ss = 4
+    big = np.zeros((size * ss, size * ss), np.uint8)
+    c = (size * ss - 1) / 2
+    dx, dy = math.cos(math.radians(angle_deg)), math.sin(math.radians(angle_deg))
+    h = (length_px * ss - ss) / 2
+    p0 = (int(round(c - h * dx)), int(round(c - h * dy)))
+    p1 = (int(round(c + h * dx)), int(round(c + h * dy)))
+    cv2.line(big, p0, p1, 255, thickness=ss, lineType=cv2.LINE_AA)
+    k = cv2.resize(big, (size, size), interpolation=cv2.INTER_AREA).astype(np.float32)
+    # Re-centre exactly: the blurred eye must stay where the truth says.
+    ys, xs = np.mgrid[0:size, 0:size]
+    total = float(k.sum())
+    cx, cy = float((k * xs).sum()) / total, float((k * ys).sum()) / total
+    shift = np.array([[1, 0, (size - 1) / 2 - cx], [0, 1, (size - 1) / 2 - cy]], np.float32)
+    centred = np.asarray(cv2.warpAffine(k, shift, (size, size)), dtype=np.float32)
+    return centred / centred.sum()
+
+
+class SensorNoise:
+    """Per-frame sensor noise: one padded noise field per plane, read at a random offset each frame.
+
+    Drawing fresh Gaussian noise for every 4K frame would cost more than encoding it; shifted windows of
+    one field look the same to any measurement of a single frame.
+    """
+
+    PAD = 16
+
+    def __init__(self, w: int, h: int, bit_depth: int, sigma: float, rng: np.random.Generator):
+        self.rng = rng
+        self.top = (1 << bit_depth) - 1
+        scale = 1 << (bit_depth - 8)
+        dtype = np.int16 if bit_depth > 8 else np.int8
+        cv2.setRNGSeed(int(rng.integers(0, 2**31 - 1)))
+        p = self.PAD
+        self.fields = []
+        for fw, fh, sd in ((w, h, sigma), (w // 2, h // 2, sigma / 2), (w // 2, h // 2, sigma / 2)):
+            f = np.empty((fh + 2 * p, fw + 2 * p), dtype)
+            cv2.randn(f, np.zeros(1), np.full(1, float(sd * scale)))
+            self.fields.append(f)
+        self.sigma = sigma
+
+    def add_to(self, frame: PlanarFrame) -> None:
+        if self.sigma <= 0:
+            return
+        depth = cv2.CV_16U if frame.bit_depth > 8 else cv2.CV_8U
+        for plane, field in zip(frame.planes, self.fields):
+            ox, oy = (int(v) for v in self.rng.integers(0, 2 * self.PAD, 2))
+            h, w = plane.shape
+            noisy = cv2.add(plane, field[oy : oy + h, ox : ox + w], dtype=depth)
+            if frame.bit_depth > 8:
+                noisy = np.minimum(noisy, self.top)
+            plane[...] = noisy
+
+
+def motion_blur_frame(frame: PlanarFrame, length_px: float, angle_deg: float) -> None:
+    """Linear motion blur over the whole frame, in place; chroma planes get the half-size kernel."""
+    k_full = motion_blur_kernel(length_px, angle_deg)
+    k_half = motion_blur_kernel(max(1.0, length_px / 2), angle_deg)
+    for plane, k in zip(frame.planes, (k_full, k_half, k_half)):
+        plane[...] = cv2.filter2D(plane, -1, k, borderType=cv2.BORDER_REFLECT_101)

@@ -17,9 +17,9 @@ from capture.simulate.face import (
     face_affine,
     load_face_image,
     locate_face,
-    motion_blur_kernel,
     plan_events,
 )
+from capture.simulate.video import motion_blur_kernel
 
 pytest.importorskip("mediapipe")
 
