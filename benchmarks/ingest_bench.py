@@ -148,6 +148,7 @@ def main() -> int:
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--every-n", type=int, default=30)
     ap.add_argument("--codecs", default="h264,hevc")
+    ap.add_argument("--long-hevc-s", type=float, default=15.0, help="peak RSS of a take this long (0: skip)")
     ap.add_argument(
         "--hevc-bitrate",
         default="50M",
@@ -197,12 +198,68 @@ def main() -> int:
             (codec, med(ff), med(loop), med(take), med(loop) / med(ff), med(ff_cpu) / med(in_cpu), max(rss))
         )
         time.sleep(1)
+    if args.long_hevc_s and args.hevc_bitrate:
+        summary.append(long_take_rss(args, f"hevc@{args.hevc_bitrate}"))
     print(
-        "\ncodec      ffmpeg_fps  ingest_loop_fps  ingest_take_fps  ratio  peak_rss_mb   (medians; target ratio >= 0.9)"
+        "\ncodec       ffmpeg_fps  ingest_loop_fps  ingest_take_fps  ratio  cpu_ratio  peak_rss_mb"
+        "   (medians; target ratio >= 0.9; cpu_ratio = ffmpeg CPU / ingest CPU per frame)"
     )
-    for codec, f, lp, tk, ratio, rss_mb in summary:
-        print(f"{codec:9s}  {f:10.1f}  {lp:15.1f}  {tk:15.1f}  {ratio:5.3f}  {rss_mb:11.0f}")
+    for codec, f, lp, tk, ratio, cpu_ratio, rss_mb in summary:
+        print(
+            f"{codec:10s}  {f:10.1f}  {lp:15.1f}  {tk:15.1f}  {ratio:5.3f}  {cpu_ratio:9.3f}  {rss_mb:11.0f}"
+        )
     return 0
+
+
+def long_take_rss(args: argparse.Namespace, codec: str) -> tuple:
+    """Peak RSS of a long take: the HEVC take repeated (stream copy) to ``--long-hevc-s`` seconds."""
+    src = next((args.out / f"sim-{codec.replace('@', '-')}").glob("*/session.yaml")).parent
+    dst = args.out / f"sim-{codec.replace('@', '-')}-long" / src.name
+    video = next((src / "videos").glob("*.mp4"))
+    if not dst.is_dir():
+        shutil.copytree(src, dst)
+        reps = max(1, round(args.long_hevc_s / args.duration_s))
+        listing = dst / ".concat.txt"
+        listing.write_text("".join(f"file '{video}'\n" for _ in range(reps)))
+        out = dst / "videos" / video.name
+        cmd = [
+            "ffmpeg",
+            "-v",
+            "error",
+            "-y",
+            "-f",
+            "concat",
+            "-safe",
+            "0",
+            "-i",
+            str(listing),
+            "-c",
+            "copy",
+            str(out),
+        ]
+        subprocess.run(cmd, check=True)
+        listing.unlink()
+    long_video = dst / "videos" / video.name
+    frames, mbps, desc = probe(long_video)
+    print(f"\n{codec} long: {desc}, {frames} frames, {mbps:.0f} Mbit/s (the take repeated)")
+    f, f_cpu = ffmpeg_fps(long_video, frames)
+    r = ingest_once(dst, args.out / "work-long", args.every_n)
+    loop = r["frames"] / r["loop_s"]
+    print(
+        f"  ffmpeg {f:6.1f} fps | ingest loop {loop:6.1f} fps | RSS {r['rss_60_mb']:.0f} MB at frame 60, "
+        f"peak {r['rss_peak_mb']:.0f} MB",
+        flush=True,
+    )
+    in_cpu = 1000 * r["loop_cpu_s"] / r["frames"]
+    return (
+        f"{codec}x{frames}",
+        f,
+        loop,
+        r["frames"] / r["take_s"],
+        loop / f,
+        f_cpu / in_cpu,
+        r["rss_peak_mb"],
+    )
 
 
 if __name__ == "__main__":
