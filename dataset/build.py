@@ -3,13 +3,15 @@
 from __future__ import annotations
 
 import concurrent.futures as cf
+import functools
 import logging
 import multiprocessing
 import secrets
 import time
-from collections.abc import Iterator
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 from dataset import sources
 from dataset.errors import DatasetError
@@ -66,28 +68,124 @@ def _protocol_for(ref: str, protocol: str | Path | None) -> dict[str, Any]:
     return protocol_info(proto)
 
 
-def _run(
-    jobs: list[tuple[str, str]], workers: int, args: dict[str, Any]
-) -> Iterator[tuple[str, SessionBuild | None, str | None]]:
-    """Yield (session_id, result, error message) as sessions finish."""
-    if workers <= 1:
-        for sid, fp in jobs:
-            try:
-                yield sid, build_session(session_id=sid, fingerprint=fp, **args), None
-            except DatasetError as exc:
-                yield sid, None, str(exc)
-        return
-    ctx = multiprocessing.get_context("forkserver")
-    with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-        futures = {
-            pool.submit(build_session, session_id=sid, fingerprint=fp, **args): sid for sid, fp in jobs
-        }
-        for fut in cf.as_completed(futures):
-            sid = futures[fut]
-            try:
-                yield sid, fut.result(), None
-            except DatasetError as exc:
-                yield sid, None, str(exc)
+@dataclass(frozen=True)
+class SessionJob:
+    """One session's work, as a runner ships it to a worker: picklable, paths as strings."""
+
+    work_dir: str
+    root: str
+    session_id: str
+    fingerprint: str
+    generation: int
+    row_group_rows: int
+    erased: frozenset[str]
+    audit_key: str
+
+
+@dataclass(frozen=True)
+class SessionOutcome:
+    """What :func:`run_session_job` returns: the session's build, or the DatasetError that failed it."""
+
+    session_id: str
+    build: SessionBuild | None
+    error: str | None = None
+
+    @property
+    def rows(self) -> int:
+        """Crop rows written (0 when failed or refused): the unit a progress bar counts."""
+        rec = self.build.record if self.build is not None else None
+        return int(rec["counts"]["crops"]) if rec else 0
+
+
+def run_session_job(job: SessionJob) -> SessionOutcome:
+    """Build one session's files (a pure per-unit function for any runner); a bad session is an outcome.
+
+    It writes only new names (the generation is in them) atomically and never touches the manifest, so
+    whichever process or node runs it, and however often, the files are the same.
+    """
+    try:
+        build = build_session(
+            work_dir=job.work_dir,
+            root=job.root,
+            session_id=job.session_id,
+            generation=job.generation,
+            row_group_rows=job.row_group_rows,
+            erased=job.erased,
+            audit_key=job.audit_key,
+            fingerprint=job.fingerprint,
+        )
+    except DatasetError as exc:
+        return SessionOutcome(job.session_id, None, str(exc))
+    return SessionOutcome(job.session_id, build)
+
+
+@dataclass(frozen=True)
+class LocalResult:
+    """One finished job, shaped like ``ciskit.engine.TaskResult`` (task, value, error)."""
+
+    task: SessionJob
+    value: SessionOutcome | None
+    error: str | None = None
+
+
+class Runner(Protocol):
+    """``run(fn, jobs, *, on_result, progress, desc)``: calls ``fn(job)`` for every job somewhere and
+    ``on_result(r)`` in this process as each finishes, ``r`` having ``task``, ``value`` and ``error`` (a
+    message when ``fn`` could not finish: it raised, or its worker died). ``ciskit.engine.run_tasks``
+    has this shape."""
+
+    def __call__(
+        self,
+        fn: Callable[[SessionJob], SessionOutcome],
+        jobs: list[SessionJob],
+        *,
+        on_result: Callable[[Any], None],
+        progress: bool,
+        desc: str,
+    ) -> object: ...
+
+
+def run_local(
+    fn: Callable[[SessionJob], SessionOutcome],
+    jobs: list[SessionJob],
+    *,
+    on_result: Callable[[Any], None],
+    progress: bool = False,
+    desc: str = "",
+    workers: int = 1,
+) -> None:
+    """The default runner: in this process (``workers <= 1``) or a forkserver pool of ``workers``.
+
+    An exception other than the outcome's DatasetError is a bug and propagates.
+    """
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(jobs), unit="session", desc=desc)
+    try:
+        if workers <= 1:
+            for job in jobs:
+                on_result(LocalResult(job, fn(job)))
+                if bar is not None:
+                    bar.update(1)
+            return
+        ctx = multiprocessing.get_context("forkserver")
+        with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+            futures = {pool.submit(fn, job): job for job in jobs}
+            for fut in cf.as_completed(futures):
+                on_result(LocalResult(futures[fut], fut.result()))
+                if bar is not None:
+                    bar.update(1)
+    finally:
+        if bar is not None:
+            bar.close()
+
+
+def _engine_error(error: str) -> str:
+    """The last line of a runner's error (a traceback ends with the exception itself)."""
+    lines = [ln for ln in error.strip().splitlines() if ln.strip()]
+    return lines[-1].strip() if lines else "the session's worker gave no result"
 
 
 def build_dataset(
@@ -99,11 +197,16 @@ def build_dataset(
     rebuild: bool = False,
     row_group_rows: int = ROW_GROUP_ROWS,
     progress: bool = False,
+    run: Runner | None = None,
 ) -> BuildReport:
     """Build or update the dataset at ``out`` from ``work_dir`` (ingest + labels); see :mod:`dataset.layout`.
 
     Sessions whose inputs are unchanged are kept as they are; new or changed ones are (re)written and
     committed one by one. ``protocol`` overrides the shipped protocol named by the takes (a YAML path).
+    ``run`` schedules the per-session work (:func:`run_session_job` over :class:`SessionJob` records)
+    and has the shape of ``ciskit.engine.run_tasks``; the default is :func:`run_local` with ``workers``
+    (which is ignored when ``run`` is given). Only this process commits: a session's files enter the
+    manifest after they all exist, so the runner decides where the work happens, never what is live.
     """
     t0 = time.perf_counter()
     work_dir, root = Path(work_dir), Path(out)
@@ -111,13 +214,16 @@ def build_dataset(
     if row_group_rows < 16:
         raise DatasetError(f"row_group_rows must be at least 16, found {row_group_rows}")
     root.mkdir(parents=True, exist_ok=True)
-    built, skipped, refused, failed = [], [], [], []
+    built: list[str] = []
+    skipped: list[str] = []
+    refused: list[str] = []
+    failed: list[tuple[str, str]] = []
     rows = nbytes = 0
     with writer_lock(root):
         manifest, info = _load_state(root, rebuild)
         collect_garbage(root, manifest)
         audit_key = info["audit_key"] if info else secrets.token_hex(16)
-        jobs = []
+        todo: list[tuple[str, str]] = []
         for sid in sources.session_ids(work_dir):
             check_name(sid, "session id")
             fp = sources.session_fingerprint(work_dir, sid)
@@ -130,35 +236,48 @@ def build_dataset(
             ):
                 skipped.append(sid)
             else:
-                jobs.append((sid, fp))
-        if not jobs and not skipped:
+                todo.append((sid, fp))
+        if not todo and not skipped:
             raise DatasetError(f"{work_dir}: no ingested sessions found under ingest/")
         manifest["generation"] += 1
-        args = {
-            "work_dir": str(work_dir),
-            "root": str(root),
-            "generation": manifest["generation"],
-            "row_group_rows": row_group_rows,
-            "erased": erased_hashes(root),
-            "audit_key": audit_key,
-        }
-        bar = None
-        if progress:
-            from tqdm import tqdm
+        erased = erased_hashes(root)
+        jobs = [
+            SessionJob(
+                work_dir=str(work_dir),
+                root=str(root),
+                session_id=sid,
+                fingerprint=fp,
+                generation=manifest["generation"],
+                row_group_rows=row_group_rows,
+                erased=erased,
+                audit_key=audit_key,
+            )
+            for sid, fp in todo
+        ]
 
-            bar = tqdm(total=len(jobs), unit="session", desc="dataset build")
-        for sid, result, error in _run(jobs, workers, args):
-            if bar is not None:
-                bar.update(1)
+        def commit_one(res: Any) -> None:
+            """Runs in this process as each session finishes: commit it, or record why not."""
+            nonlocal info, rows, nbytes
+            sid = res.task.session_id
+            outcome: SessionOutcome | None = res.value
+            error = _engine_error(res.error) if res.error is not None else None
+            if error is None and outcome is not None:
+                error = outcome.error
+            if error is None and (outcome is None or outcome.build is None):
+                error = "the session's worker gave no result"
             if error is not None:
-                log.warning("session %s not built: %s", sid, error)
+                if res.error is not None:
+                    log.warning("session %s not built: %s", sid, res.error)
+                else:
+                    log.warning("session %s not built: %s", sid, error)
                 failed.append((sid, error))
-                continue
-            assert result is not None
+                return
+            assert outcome is not None and outcome.build is not None
+            result = outcome.build
             if result.refused:
                 log.warning("session %s skipped: %s (erase it from the work dir too)", sid, result.refused)
                 refused.append(sid)
-                continue
+                return
             rec = result.record
             assert rec is not None
             new_paths = [f["path"] for f in rec["files"].values()]
@@ -176,7 +295,7 @@ def build_dataset(
                 remove_files(root, new_paths)
                 log.warning("session %s not built: %s", sid, exc)
                 failed.append((sid, str(exc)))
-                continue
+                return
             old = manifest["sessions"].get(sid)
             manifest["sessions"][sid] = rec
             info["row_group_rows"] = row_group_rows
@@ -187,8 +306,10 @@ def build_dataset(
             built.append(sid)
             rows += int(rec["counts"]["crops"])
             nbytes += sum(int(f["bytes"]) for f in rec["files"].values())
-        if bar is not None:
-            bar.close()
+
+        runner: Runner = run if run is not None else functools.partial(run_local, workers=workers)
+        if jobs:
+            runner(run_session_job, jobs, on_result=commit_one, progress=progress, desc="dataset build")
         if info is not None and not built:
             info = commit(root, manifest, info)  # the generation number moved on
         counts = dict(info["counts"]) if info is not None else {}
