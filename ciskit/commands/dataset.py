@@ -3,7 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import functools
+import sys
 from pathlib import Path
+
+from ciskit.commands.engine_options import add_engine_options, engine_kwargs
 
 
 def _region(text: str) -> tuple[int, int]:
@@ -19,13 +23,20 @@ def register(sub: argparse._SubParsersAction) -> None:
     dsub = p.add_subparsers(dest="dataset_command", required=True, metavar="ACTION")
 
     b = dsub.add_parser("build", help="build or update a dataset from a labelled work dir (incremental)")
-    b.add_argument("work_dir", type=Path, help="the work dir that `ciskit ingest` and `ciskit label` wrote")
-    b.add_argument("--out", type=Path, required=True, help="the dataset folder (created or updated)")
+    # str, not Path: Path("s3://b/w") would become "s3:/b/w" and slip past worker_path's check
+    b.add_argument("work_dir", help="the work dir that `ciskit ingest` and `ciskit label` wrote")
+    b.add_argument("--out", required=True, help="the dataset folder (created or updated)")
     b.add_argument("--protocol", default=None, help="protocol YAML, when the takes' protocol is not shipped")
-    b.add_argument("--workers", type=int, default=1, help="sessions built in parallel (processes)")
+    b.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        help="sessions built in parallel (processes; 0: in this process); with --engine ray see docs/scale-out.md",
+    )
     b.add_argument("--rebuild", action="store_true", help="rewrite every session, changed or not")
     b.add_argument("--row-group-rows", type=int, default=None, help="rows per row group (default 1024)")
     b.add_argument("--progress", action="store_true", help="show a progress bar")
+    add_engine_options(b, unit="session", memory_hint="one take's crops at a time; e.g. 1000")
     b.set_defaults(handler=_build)
 
     i = dsub.add_parser("info", help="summary of a dataset: protocol, counts, splits, path templates")
@@ -75,18 +86,40 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _build(args: argparse.Namespace) -> int:
+    from ciskit.engine import EngineError, run_tasks
+    from ciskit.ray_engine import worker_path
     from dataset import build_dataset
     from dataset.layout import ROW_GROUP_ROWS
 
-    rep = build_dataset(
-        args.work_dir,
-        args.out,
-        protocol=args.protocol,
+    try:  # workers open files by path: refuse s3:// and friends before anything is written
+        work_dir, out = worker_path(args.work_dir), worker_path(args.out)
+    except EngineError as exc:
+        print(f"ciskit dataset build: error: {exc}", file=sys.stderr)
+        return 2
+    # The stage schedules nothing itself here: the engine runs its per-session function, this process
+    # commits each session as it comes back.
+    run = functools.partial(
+        run_tasks,
         workers=args.workers,
-        rebuild=args.rebuild,
-        row_group_rows=args.row_group_rows or ROW_GROUP_ROWS,
-        progress=args.progress,
+        units=lambda outcome: outcome.rows,
+        unit_name="rows",
+        read_paths=[work_dir],
+        write_paths=[out],
+        **engine_kwargs(args),
     )
+    try:
+        rep = build_dataset(
+            work_dir,
+            out,
+            protocol=args.protocol,
+            rebuild=args.rebuild,
+            row_group_rows=args.row_group_rows or ROW_GROUP_ROWS,
+            progress=args.progress,
+            run=run,
+        )
+    except EngineError as exc:  # no cluster, a node without the files: what was committed stays
+        print(f"ciskit dataset build: error: {exc}; rerun to resume", file=sys.stderr)
+        return 2
     c = rep.counts
     print(
         f"{rep.root}: built {len(rep.built)} session(s), kept {len(rep.skipped)} unchanged; "

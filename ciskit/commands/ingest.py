@@ -6,6 +6,8 @@ import argparse
 import sys
 from pathlib import Path
 
+from ciskit.commands.engine_options import add_engine_options, engine_kwargs
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
@@ -51,36 +53,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--protocol", default=None, help="override the protocol named in session.yaml (name or YAML file)"
     )
-    p.add_argument(
-        "--engine",
-        choices=("local", "ray"),
-        default="local",
-        help="local: a process pool on this machine (default); ray: a Ray cluster (docs/scale-out.md)",
-    )
-    ray = p.add_argument_group("scale-out (--engine ray)")
-    ray.add_argument(
-        "--address",
-        default=None,
-        metavar="ADDR",
-        help="Ray head HOST:PORT, or 'auto' for the one started on this machine (default: a private local Ray)",
-    )
-    ray.add_argument(
-        "--cpus-per-take", type=float, default=1.0, metavar="N", help="CPUs one take reserves (default 1)"
-    )
-    ray.add_argument(
-        "--memory-per-take-mb",
-        type=float,
-        default=None,
-        metavar="MB",
-        help="memory one take reserves (4K: ~1500)",
-    )
-    p.add_argument(
-        "--max-retries",
-        type=int,
-        default=1,
-        metavar="K",
-        help="reruns of a take whose worker process died (killed, out of memory, node lost); default 1",
-    )
+    add_engine_options(p, unit="take", memory_hint="4K: ~1500")
     p.set_defaults(handler=_ingest)
 
 
@@ -147,11 +120,7 @@ def _ingest(args: argparse.Namespace) -> int:
             desc="ingest",
             units=lambda o: o.frames,
             unit_name="frames",
-            engine=args.engine,
-            address=args.address,
-            cpus_per_task=args.cpus_per_take,
-            memory_per_task_mb=args.memory_per_take_mb,
-            max_retries=args.max_retries,
+            **engine_kwargs(args),
             read_paths=args.sessions,
             write_paths=[args.out],
         )
