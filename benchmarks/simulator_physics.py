@@ -32,7 +32,8 @@ HEIGHT_M = float(np.mean(PAPER.subject_heights_m))
 
 def scene(z_m: float, yaw: float = 0.0, side: str = "left", phone: bool = True):
     pose = SubjectPose(0.0, z_m, HEIGHT_M, yaw, 0.0)
-    sc = build_eye_scene(pose, selfie_phone_pose(pose), LIGHT, side, head_rotation(yaw, 0.0))
+    phone = selfie_phone_pose(pose, target_world_m=LIGHT.mean(axis=0))  # as in a take
+    sc = build_eye_scene(pose, phone, LIGHT, side, head_rotation(yaw, 0.0))
     return sc if phone else dataclasses.replace(sc, phone_corners_world_m=None)
 
 
@@ -57,8 +58,8 @@ def main() -> None:
     sc = scene(2.15)
     for size, ss in ((256, 1), (256, 2), (128, 2)):
         print(
-            f"render_eye {size} px, {ss}x{ss} spp: {timed_ms(lambda: render_eye(sc, size, 14.0, ss)):.1f} ms"
-        )  # noqa: B023
+            f"render_eye {size} px, {ss}x{ss} spp: {timed_ms(lambda size=size, ss=ss: render_eye(sc, size, 14.0, ss)):.1f} ms"
+        )
     print(f"measure_spot 128 px, 2x2 spp: {timed_ms(lambda: measure_spot(sc, 128, 14.0, 2)):.1f} ms")
 
     apex = np.array([0.0, 1.4, 2.0])

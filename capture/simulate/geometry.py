@@ -11,7 +11,9 @@ Choices (documented in docs/simulator-physics.md):
   floor position, at ``height_m - EYE_BELOW_TOP_M``. The head turns about a neck pivot
   ``NECK_BELOW_EYES_M`` below and ``NECK_BEHIND_EYES_M`` behind that midpoint, so yawing or pitching the
   head also moves the eyes by a few centimetres, as a real head does.
-* The phone does not follow the head: it is held in front of the zero-pose eyes, towards the wall.
+* The phone does not follow the head: it is held on the line from the zero-pose eyes to the highlight's
+  centre, screen towards the subject and rear camera aimed at the tag shown there, so the tag photo taken
+  from where the selfie was taken shows the tag.
 """
 
 from __future__ import annotations
@@ -28,6 +30,8 @@ IPD_M = 0.063
 NECK_BELOW_EYES_M = 0.08
 NECK_BEHIND_EYES_M = 0.09
 PHONE_BELOW_EYES_M = 0.05
+PHONE_WIDTH_M = 0.072
+PHONE_HEIGHT_M = 0.147
 # Front camera: centred near the top edge of the screen (as on most phones), 12 mm from the edge.
 FRONT_CAMERA_FROM_TOP_M = 0.012
 # Rear camera: top corner on the subject's right when the screen faces them, 4 mm behind the screen.
@@ -111,8 +115,8 @@ class PhonePose:
 
     R_world: np.ndarray
     C_world_m: np.ndarray
-    width_m: float = 0.072
-    height_m: float = 0.147
+    width_m: float = PHONE_WIDTH_M
+    height_m: float = PHONE_HEIGHT_M
 
     def __post_init__(self) -> None:
         rot = np.asarray(self.R_world, dtype=np.float64)
@@ -162,27 +166,77 @@ class PhonePose:
         return self.R_world @ np.diag([1.0, -1.0, -1.0])
 
 
-def selfie_phone_pose(
-    pose: SubjectPose, rng: np.random.Generator | None = None, distance_m: float = 0.35
-) -> PhonePose:
-    """Where the subject holds the phone for the selfie.
+# Phone-from-held-sideways rotation: a quarter turn about the screen normal, top to the subject's left.
+LANDSCAPE_TURN = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
 
-    ``distance_m`` in front of the zero-pose eyes towards the wall, ``PHONE_BELOW_EYES_M`` below them,
-    screen facing the subject and parallel to the wall (the paper's Fig. 3). The head pose does not move
-    it. With ``rng``: a tilt of about 2 degrees (s.d., per axis, clipped at 6) and 1 cm of position jitter.
+
+def selfie_phone_pose(
+    pose: SubjectPose,
+    rng: np.random.Generator | None = None,
+    distance_m: float = 0.35,
+    target_world_m: np.ndarray | tuple[float, float, float] | None = None,
+    *,
+    landscape: bool = False,
+) -> PhonePose:
+    """Where the subject holds the phone for the selfie and, without moving it, for the tag photo.
+
+    The subject faces the highlight and holds the phone on the line from the zero-pose eyes to
+    ``target_world_m`` (the highlight's centre, where the protocol's AprilTag is shown): ``distance_m``
+    along that line and ``PHONE_BELOW_EYES_M`` below it, the screen facing the subject, the rear camera
+    aimed at the target and the phone's up (its long side; its left with ``landscape``) as near world up
+    as that allows. So the tag photo, taken with the phone where it was for the selfie, has the tag in the
+    middle. Without ``target_world_m`` the target is the wall point straight ahead of the eyes. The head
+    pose does not move the phone. With ``rng``: 1 cm of position jitter (s.d., clipped at 3 cm), after
+    which the subject still aims at the target, and a tilt of about 2 degrees (s.d., per axis in the phone
+    frame, clipped at 6) on top of the aim.
     """
     eyes = eye_midpoint_zero_pose_m(pose)
-    centre = eyes + np.array([0.0, -PHONE_BELOW_EYES_M, -distance_m])
-    rot = np.eye(3)
+    target = (
+        np.array([eyes[0], eyes[1], 0.0])
+        if target_world_m is None
+        else np.asarray(target_world_m, dtype=np.float64).reshape(3)
+    )
+    if target[2] >= eyes[2] - 1e-6:
+        raise GeometryError(f"the target {target.tolist()} is not between the subject and the wall")
+    line = _unit(target - eyes)
+    centre = eyes + distance_m * line - PHONE_BELOW_EYES_M * _unit(_up_perpendicular(line))
+    tilt = np.zeros(3)
     if rng is not None:
         tilt = np.clip(rng.normal(0.0, 2.0, size=3), -6.0, 6.0)
-        rot = head_rotation(*tilt)
         centre = centre + np.clip(rng.normal(0.0, 0.01, size=3), -0.03, 0.03)
     if centre[2] <= 0.01:
         raise GeometryError(
             f"the phone {distance_m} m in front of a subject at z = {pose.position_z_m} m would be behind the wall"
         )
+    turn = LANDSCAPE_TURN if landscape else np.eye(3)
+    rot = _aim_rear_camera(centre, target, turn) @ head_rotation(*tilt)
     return PhonePose(R_world=rot, C_world_m=centre)
+
+
+def _up_perpendicular(direction: np.ndarray) -> np.ndarray:
+    """World up made perpendicular to ``direction`` (a unit vector that is not vertical)."""
+    up = np.array([0.0, 1.0, 0.0])
+    return up - (up @ direction) * direction
+
+
+def _aim_rear_camera(centre_m: np.ndarray, target_m: np.ndarray, turn: np.ndarray) -> np.ndarray:
+    """World-from-phone rotation whose rear camera (at its offset from ``centre_m``) looks at ``target_m``.
+
+    The screen normal (+z_phone) points away from the target; ``turn`` (about that normal) says which of
+    the phone's sides is held up, made as vertical as the normal allows. The rear camera sits centimetres
+    from the centre, so the aim is refined from the camera's own position (a few steps converge: the
+    offset is small next to the distance to the wall).
+    """
+    ox, oy, oz = REAR_CAMERA_OFFSET_M
+    offset = np.array([ox, PHONE_HEIGHT_M / 2 + oy, oz])
+    camera = centre_m
+    rot = np.eye(3)
+    for _ in range(6):
+        z = _unit(camera - target_m)
+        y = _unit(_up_perpendicular(z))
+        rot = np.stack([np.cross(y, z), y, z], axis=1) @ turn
+        camera = centre_m + rot @ offset
+    return rot
 
 
 def _unit(v: np.ndarray) -> np.ndarray:

@@ -64,7 +64,8 @@ SWEEP_COLUMNS = {
 def _measure_pose(
     pose: SubjectPose, highlight: np.ndarray, gaze: str, size_px: int, supersample: int
 ) -> dict[str, float]:
-    phone = selfie_phone_pose(pose)
+    # As in a take: the phone on the line from the eyes to the highlight's centre, aimed at it.
+    phone = selfie_phone_pose(pose, target_world_m=highlight.mean(axis=0))
     head_R = head_rotation(pose.yaw_deg, pose.pitch_deg, pose.roll_deg)
     centres = eye_positions_world(pose)
     per_eye = {}

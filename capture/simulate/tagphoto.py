@@ -14,7 +14,7 @@ import cv2
 import numpy as np
 import simplejpeg
 
-from protocols import FieldSpec
+from protocols import AprilTagSpec, FieldSpec
 
 # Tag-from-world axes: x stays, y and z flip (see the module docstring).
 WORLD_FROM_TAG = np.diag([1.0, -1.0, -1.0])
@@ -201,6 +201,31 @@ class TagPhoto:
     in_view: bool  # every corner inside the image, ``margin_px`` from its edges
 
 
+def tag_corners_px(
+    camera: PinholeCamera,
+    R_world_cam: np.ndarray,
+    C_world_m: np.ndarray,
+    tag: AprilTagSpec,
+    margin_px: float = 4.0,
+) -> tuple[np.ndarray | None, bool]:
+    """Where the tag's corners land in the photo, and whether the whole tag is in it: (corners_px, in_view).
+
+    ``corners_px`` (4, 2) in libapriltag's order, None when a corner lies behind the camera; ``in_view``
+    means every corner is inside the image, ``margin_px`` from its edges. Pure geometry, no rendering.
+    """
+    pose_R, pose_t = tag_pose_in_camera(R_world_cam, C_world_m, tag.centre_world_m)
+    h = tag.size_m / 2
+    corners_cam = np.array([[-h, h, 0], [h, h, 0], [h, -h, 0], [-h, -h, 0]]) @ pose_R.T + pose_t
+    if not np.all(corners_cam[:, 2] > 1e-3):
+        return None, False
+    corners_px = camera.project(corners_cam)
+    in_view = bool(
+        np.all(corners_px >= margin_px)
+        and np.all(corners_px <= [camera.width - 1 - margin_px, camera.height - 1 - margin_px])
+    )
+    return corners_px, in_view
+
+
 def render_tag_photo(
     camera: PinholeCamera,
     R_world_cam: np.ndarray,
@@ -230,11 +255,9 @@ def render_tag_photo(
         fill_polygon_aa(img, camera.project(screen_cam), screen_level)
 
     pose_R, pose_t = tag_pose_in_camera(R, C, tag.centre_world_m)
-    h = tag.size_m / 2
-    corners_cam = np.array([[-h, h, 0], [h, h, 0], [h, -h, 0], [-h, -h, 0]]) @ pose_R.T + pose_t
-    corners_px = None
-    if np.all(corners_cam[:, 2] > 1e-3):
-        corners_px = camera.project(corners_cam)
+    corners_px, in_view = tag_corners_px(camera, R, C, tag, margin_px)
+    if corners_px is not None:
+        h = tag.size_m / 2
         side_px = camera.fx * tag.size_m / pose_t[2]
         cell_px = int(np.clip(np.ceil(side_px / 8), 2, 64))
         tex = tag_texture(tag.tag_id, cell_px, tag.family)
@@ -243,10 +266,6 @@ def render_tag_photo(
         H_tex = plane_homography(camera, pose_R, pose_t, (-h, -h), tag.size_m / tex.shape[0])
         warp_texture_into(img, tex, H_tex, border_value=screen_level)
     img = add_sensor_effects(img, rng, blur_sigma_px, noise_sigma)
-    in_view = corners_px is not None and bool(
-        np.all(corners_px >= margin_px)
-        and np.all(corners_px <= [camera.width - 1 - margin_px, camera.height - 1 - margin_px])
-    )
     return TagPhoto(img, pose_R, pose_t, corners_px, in_view)
 
 

@@ -171,11 +171,16 @@ def take_geometry(job: TakeJob) -> TakeGeometry:
     pose = SubjectPose(x, z, job.height_m, t.yaw_deg, t.pitch_deg, proto.poses.roll_deg)
     # Arm's length is 35 cm, but nobody holds a phone against the screen: near the wall it comes closer.
     distance = min(SELFIE_DISTANCE_M, pose.position_z_m - WALL_CLEARANCE_M)
-    phone = selfie_phone_pose(pose, job.rng(RNG_PHONE), distance_m=distance)
     w, h = job.video.display_size
-    if w > h:  # a landscape clip: the phone is held sideways, its top (and cameras) to the subject's left
-        turn = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
-        phone = PhonePose(phone.R_world @ turn, phone.C_world_m, phone.width_m, phone.height_m)
+    # The subject faces the highlight and photographs the tag on it without moving the phone; a landscape
+    # clip is filmed with the phone held sideways, its top (and cameras) to the subject's left.
+    phone = selfie_phone_pose(
+        pose,
+        job.rng(RNG_PHONE),
+        distance_m=distance,
+        target_world_m=fs.apriltag.centre_world_m,
+        landscape=w > h,
+    )
     front_R, _ = upright(phone.front_camera_R_world())
     rear_R, k = upright(phone.rear_camera_R_world())
     # PhonePose's rear frame is a portrait image; an odd quarter turn makes the upright photo landscape.
@@ -555,7 +560,7 @@ def _truth_record(
 TRUTH_RECORD_KEY = b"ciskit.simulate.take"
 FINGERPRINT_KEY = b"ciskit.simulate.fingerprint"
 # Bump when the rendering changes, so that reruns redo old takes instead of resuming them.
-RENDER_VERSION = 1
+RENDER_VERSION = 2  # 2: the phone is held on the line to the highlight's centre
 
 
 def truth_table_path(job: TakeJob) -> Path:

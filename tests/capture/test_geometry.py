@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -19,7 +21,12 @@ from capture.simulate import (
     project_to_crop,
     selfie_phone_pose,
 )
+from capture.simulate.face import EventRates
 from capture.simulate.geometry import NECK_BEHIND_EYES_M, NECK_BELOW_EYES_M, neck_pivot_world_m
+from capture.simulate.rig import default_video_spec
+from capture.simulate.tagphoto import tag_corners_px
+from capture.simulate.take import TakeJob, take_geometry
+from protocols import load_protocol, plan_takes
 
 FORWARD_HEAD = np.array([0.0, 0.0, -1.0])
 HIGHLIGHT = np.array([[-0.65, 0.8, 0.0], [0.65, 0.8, 0.0], [0.65, 2.0, 0.0], [-0.65, 2.0, 0.0]])
@@ -78,7 +85,43 @@ def test_bad_subject_is_a_named_error():
         selfie_phone_pose(SubjectPose(0.0, 0.3, 1.7, 0, 0))
 
 
-def test_selfie_phone_sits_between_the_eyes_and_the_wall_facing_the_subject():
+def _eye_mid(pose: SubjectPose) -> np.ndarray:
+    eyes = eye_positions_world(dataclasses.replace(pose, yaw_deg=0.0, pitch_deg=0.0))
+    return (eyes["left"] + eyes["right"]) / 2
+
+
+@pytest.mark.parametrize("landscape", [False, True])
+def test_selfie_phone_sits_on_the_line_to_the_highlight_with_its_rear_camera_on_it(landscape: bool):
+    pose = SubjectPose(-1.4, 1.2, 1.70, 0, 0)  # to the side and near the wall
+    target = np.array([0.0, 1.4, 0.0])
+    phone = selfie_phone_pose(pose, target_world_m=target, landscape=landscape)
+    mid = _eye_mid(pose)
+    line = (target - mid) / np.linalg.norm(target - mid)
+    along = (phone.C_world_m - mid) @ line
+    assert along == pytest.approx(0.35)
+    below = phone.C_world_m - (mid + along * line)
+    assert np.linalg.norm(below) == pytest.approx(0.05) and below[1] < -0.048
+    assert 0 < phone.C_world_m[2] < mid[2]
+    assert angle_deg(phone.screen_normal_world, mid - phone.C_world_m) < 10  # the screen faces the subject
+    rear_R = phone.rear_camera_R_world()
+    assert angle_deg(rear_R[:, 2], target - phone.rear_camera_world_m()) < 1e-6  # aimed at the tag
+    # Up as near world up as the aim allows: no roll, the phone's other side level (sideways: the top on
+    # the subject's left, so the phone's +x is up).
+    held_up, level = (
+        (phone.R_world[:, 0], phone.R_world[:, 1]) if landscape else (phone.up_world, phone.R_world[:, 0])
+    )
+    assert level[1] == pytest.approx(0.0, abs=1e-9) and held_up[1] > 0.99
+    for rot in (phone.front_camera_R_world(), rear_R, phone.R_world):
+        assert np.linalg.det(rot) == pytest.approx(1.0)
+    # The head turns, the phone stays.
+    turned = selfie_phone_pose(
+        dataclasses.replace(pose, yaw_deg=45, pitch_deg=30), target_world_m=target, landscape=landscape
+    )
+    np.testing.assert_allclose(turned.C_world_m, phone.C_world_m)
+    np.testing.assert_allclose(turned.R_world, phone.R_world)
+
+
+def test_selfie_phone_without_a_target_looks_straight_at_the_wall():
     pose = SubjectPose(-0.4, 2.5, 1.70, 0, 0)
     phone = selfie_phone_pose(pose)
     eyes = eye_positions_world(pose)
@@ -86,14 +129,8 @@ def test_selfie_phone_sits_between_the_eyes_and_the_wall_facing_the_subject():
     assert 0 < phone.C_world_m[2] < mid[2]
     assert mid[2] - phone.C_world_m[2] == pytest.approx(0.35)
     assert mid[1] - phone.C_world_m[1] == pytest.approx(0.05)
-    np.testing.assert_allclose(phone.screen_normal_world, [0, 0, 1], atol=1e-12)  # towards the subject
-    np.testing.assert_allclose(phone.front_camera_R_world()[:, 2], [0, 0, 1], atol=1e-12)
-    np.testing.assert_allclose(phone.rear_camera_R_world()[:, 2], [0, 0, -1], atol=1e-12)  # at the wall
-    for rot in (phone.front_camera_R_world(), phone.rear_camera_R_world()):
-        assert np.linalg.det(rot) == pytest.approx(1.0)
-    # The head turns, the phone stays.
-    turned = selfie_phone_pose(SubjectPose(-0.4, 2.5, 1.70, 45, 30))
-    np.testing.assert_allclose(turned.C_world_m, phone.C_world_m)
+    assert angle_deg(phone.screen_normal_world, np.array([0.0, 0.0, 1.0])) < 1.0  # towards the subject
+    assert angle_deg(phone.rear_camera_R_world()[:, 2], np.array([0.0, 0.0, -1.0])) < 1.0  # at the wall
     # Unmirrored front image: the subject's right eye (+x) appears on the image's left.
     cam_R, cam_C = phone.front_camera_R_world(), phone.front_camera_world_m()
     u = {side: (cam_R.T @ (e - cam_C)) for side, e in eyes.items()}
@@ -180,3 +217,36 @@ def test_a_crop_pastes_into_the_frame_at_the_projected_eye():
     pasted = np.column_stack([u, v]) + (crop_xy - centre) * side_px / size
     np.testing.assert_allclose(pasted, frame, atol=1e-6)
     assert 100 < side_px < 140  # 14 mm at about 0.35 m with f = 3000 px
+
+
+@pytest.mark.parametrize(("protocol", "rotation_deg"), [("paper", 0), ("demo", 0), ("demo", 90)])
+def test_every_planned_tag_photo_shows_the_tag_and_the_phone_is_between_the_eyes_and_the_wall(
+    protocol: str, rotation_deg: int
+):
+    """Geometry only (no rendering): the tag's corners project inside the rear camera's photo."""
+    proto = load_protocol(protocol)
+    spec = default_video_spec(proto, rotation_deg=rotation_deg)
+    seen = total = 0
+    for field in proto.fields:
+        tag = proto.field_spec(field).apriltag
+        for height in proto.subject_heights_m:
+            for take in plan_takes(proto, field):
+                job = TakeJob(
+                    proto, f"S01-{field}", "S01", height, take, spec, EventRates(), 0, Path("."), Path(".")
+                )
+                geo = take_geometry(job)
+                mid = _eye_mid(geo.pose)
+                line = np.asarray(tag.centre_world_m) - mid
+                along = (geo.phone.C_world_m - mid) @ line / (line @ line)
+                assert 0 < along < 1 and 0.05 < geo.phone.C_world_m[2] < mid[2], take.take_id
+                corners, in_view = tag_corners_px(geo.rear_camera, geo.rear_R, geo.rear_C, tag)
+                total += 1
+                seen += in_view
+                if not in_view:
+                    # Only a subject in the first row, the phone a hand's width from the screen, can miss
+                    # it: the tag is then bigger than half the photo's short side.
+                    depth = float(geo.rear_R[:, 2] @ (np.asarray(tag.centre_world_m) - geo.rear_C))
+                    side_px = geo.rear_camera.fx * tag.size_m / depth
+                    short_px = min(geo.rear_camera.width, geo.rear_camera.height)
+                    assert take.region_row == 1 and side_px > short_px / 2, (take.take_id, height, side_px)
+    assert seen / total > (0.98 if protocol == "paper" else 0.999), (seen, total)

@@ -10,10 +10,12 @@ import av
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
+import yaml
 
 from capture.simulate.face import IRIS_CENTRE, EventRates, FaceLandmarks
 from capture.simulate.rig import simulate_study
 from capture.simulate.video import VideoSpec
+from protocols import load_protocol
 
 pytest.importorskip("mediapipe")
 
@@ -22,10 +24,20 @@ LIDS = {"right": (159, 145, 33, 133), "left": (386, 374, 263, 362)}
 
 
 def _one_take(out: Path, spec: VideoSpec, events: EventRates, seed: int):
-    """The demo's first take (nearest row: the biggest spot) as decoded frames and its truth table."""
+    """The first take of the demo's middle column (nearest row: the biggest spot) as decoded frames and its
+    truth table. The middle column, because the phone is held on the line to the highlight: from a corner
+    the front camera sees the face 45 degrees from the front, and the simulator's face is a flat photo
+    (an affine warp of a frontal face is no 45-degree view for MediaPipe)."""
+    raw = yaml.safe_load(Path(load_protocol("demo").source).read_text())
+    raw["grid"]["cols"] = 1
+    raw["runs"]["pose_region"] = [2, 1]
+    (out / "proto").mkdir(parents=True)
+    (out / "proto" / "demo.yaml").write_text(yaml.safe_dump(raw))
+    proto = load_protocol(out / "proto" / "demo.yaml")
     result = simulate_study(
-        "demo", out, max_takes=1, video=spec, events=events, seed=seed, calibration_views=1
+        proto, out / "sim", max_takes=1, video=spec, events=events, seed=seed, calibration_views=1
     )
+    out = out / "sim"
     assert result.ok, result.failures
     take = json.loads((out / "truth" / "S01-D2" / "truth.json").read_text())["takes"][0]
     df = pq.read_table(out / "truth" / "S01-D2" / f"{take['take_id']}.parquet").to_pandas()

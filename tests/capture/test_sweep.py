@@ -37,7 +37,7 @@ SWEEP_SIZE_PX = 64  # coarse but enough for orderings; the CLI default is 128
 def measure(z_m: float, yaw: float = 0.0, pitch: float = 0.0, *, phone: bool = True, gaze: str = "head"):
     """(visible spot mm^2, spot without the phone mm^2, hole fraction), mean of both eyes at x = 0 in S2."""
     pose = SubjectPose(0.0, z_m, MID_HEIGHT_M, yaw, pitch)
-    ph = selfie_phone_pose(pose)
+    ph = selfie_phone_pose(pose, target_world_m=S2_LIGHT.mean(axis=0))  # as in a take
     head_R = head_rotation(yaw, pitch)
     spots, whole = [], []
     for side, centre in eye_positions_world(pose).items():
@@ -114,8 +114,11 @@ def test_sweep_spot_shrinks_with_distance_and_vanishes_at_yaw_60(written):
     grid = df[df["kind"] == "grid"]
     area = grid.pivot(index="region_row", columns="region_col", values="spot_area_mm2")
     assert (np.diff(area.mean(axis=1).to_numpy()) < 0).all()
-    for col in (3, 4, 5, 6):  # the columns facing the highlight
+    for col in (4, 5):  # the columns facing the highlight
         assert (np.diff(area[col].to_numpy()) < 0).all(), area[col]
+    for col in (3, 6):  # just beside it: in row 1 the camera (on the line to the highlight) sees the
+        # cornea at a grazing angle, and its edge clips the reflection
+        assert (np.diff(area[col].to_numpy()[1:]) < 0).all(), area[col]
     frac = grid.pivot(index="region_row", columns="region_col", values="spot_fraction")
     assert (np.diff(frac.mean(axis=1).to_numpy()) < 0).all()
     poses = df[df["kind"] == "pose"]
