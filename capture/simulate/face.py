@@ -11,10 +11,15 @@ Sides are the subject's own: in an unmirrored photo the subject's left eye is on
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import importlib.metadata
 import logging
 import math
+import os
+import sys
+import tempfile
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -63,6 +68,34 @@ def face_landmarker_model() -> Path:
     return path
 
 
+@contextlib.contextmanager
+def native_stderr_to_log(what: str) -> Iterator[None]:
+    """Send what C++ code writes to stderr (file descriptor 2) meanwhile to this module's debug log.
+
+    MediaPipe 1.2.3 prints half a dozen lines (absl "Logging before InitGoogle()" warnings, TFLite's
+    "Created TensorFlow Lite XNNPACK delegate") while a task graph starts, whatever GLOG_minloglevel,
+    TF_CPP_MIN_LOG_LEVEL or GOOGLE_STDERRTHRESHOLD say (all measured: none silences them). Python code
+    writing to stderr in the same moment also lands in the log; if the block raises, the lines are kept
+    at warning level, since they may say why.
+    """
+    sys.stderr.flush()
+    saved = os.dup(2)
+    ok = False
+    with tempfile.TemporaryFile() as sink:
+        os.dup2(sink.fileno(), 2)
+        try:
+            yield
+            ok = True
+        finally:
+            sys.stderr.flush()
+            os.dup2(saved, 2)
+            os.close(saved)
+            sink.seek(0)
+            text = sink.read().decode("utf-8", "replace").strip()
+            if text:
+                log.log(logging.DEBUG if ok else logging.WARNING, "%s on stderr:\n%s", what, text)
+
+
 class FaceLandmarks:
     """MediaPipe FaceLandmarker in image mode; use as a context manager so its graph is closed.
 
@@ -80,7 +113,8 @@ class FaceLandmarks:
             output_face_blendshapes=True,
             running_mode=vision.RunningMode.IMAGE,
         )
-        self._landmarker = vision.FaceLandmarker.create_from_options(options)
+        with native_stderr_to_log("FaceLandmarker"):
+            self._landmarker = vision.FaceLandmarker.create_from_options(options)
         self.last_blink: dict[str, float] = {}
 
     def detect(self, rgb: np.ndarray) -> np.ndarray | None:
