@@ -75,10 +75,9 @@ def test_loffset_grows_with_distance(evaluated, study):
     from training import DatasetSource
 
     lo = [e["loffset_m"] for e in metrics["models"]["vgg16"]["fields"]["D2"]["loffset"]]
-    per_row = DatasetSource(study, "protocol").labels("train", ("region_row",)).to_pandas().value_counts()
-    assert len(lo) == 3 and lo[-1] > lo[0], (
-        f"LOffset by row {lo}; valid training crops by row {per_row.to_dict()}"
-    )
+    rows = DatasetSource(study, "protocol").labels("train", ("region_row",)).column("region_row")
+    per_row = rows.to_pandas().value_counts().sort_index().to_dict()
+    assert len(lo) == 3 and lo[-1] > lo[0], f"LOffset by row {lo}; valid training crops by row {per_row}"
 
 
 def test_evaluation_prints_and_writes_the_figures(evaluated, capsys):
