@@ -17,6 +17,9 @@ the bands are printed with the table:
 * spot_missing: positive when at least MISSING_OCC of the spot is hidden, or the whole spot is smaller than
   SPOT_MIN_FRAME_PX frame pixels; negative when under half is hidden and it is at least twice that size;
   only on clearly open eyes.
+* crops the eye locator centred more than LOCATOR_MAX_RADII iris radii off the true iris show neither
+  the truth's spot nor its iris: don't care for every reason but eye_closed, eye_out_of_frame and the
+  phone pose (counted and printed per seed; the locator is capture.eyes').
 * eye_out_of_frame: positive when the truth says the eye is out of frame.
 * phone_pose_unknown: positive for every crop of a take whose AprilTag lies partly outside the simulated
   rear-camera photo (the truth record's tag corners), negative otherwise.
@@ -55,6 +58,7 @@ OPEN_POS, OPEN_NEG = 0.2, 0.5
 OCC_POS, OCC_NEG = 0.35, 0.15
 MISSING_OCC, MISSING_NEG_OCC = 0.95, 0.5
 SPOT_MIN_FRAME_PX = 1.0
+LOCATOR_MAX_RADII = 0.5  # a crop centred further than this from the true iris is the eye locator's miss
 
 
 @dataclass
@@ -102,15 +106,19 @@ def truth_classes(
     missing = (occ >= MISSING_OCC) | (whole < SPOT_MIN_FRAME_PX)
     present = (occ < MISSING_NEG_OCC) & (whole >= 2 * SPOT_MIN_FRAME_PX)
     none = np.zeros(n, bool)
+    # a crop the locator cut off the eye does not show the truth's spot or iris: don't care for those
+    on_eye = t.get("locator_err_radii", np.zeros(n)) <= LOCATOR_MAX_RADII
+    in_frame = in_frame & on_eye
+    is_open = is_open & on_eye
     out = {
         "motion_blur": (
             t["motion_blur"] & (blur_radii >= BLUR_MIN_RADII) & in_frame,
             ~t["motion_blur"] & in_frame,
         ),
-        "eye_closed": ((openness < OPEN_POS) & in_frame, is_open),
+        "eye_closed": ((openness < OPEN_POS) & t["eye_in_frame"], (openness > OPEN_NEG) & t["eye_in_frame"]),
         "spot_occluded": (is_open & (occ >= OCC_POS) & ~missing, is_open & (occ < OCC_NEG) & present),
         "spot_missing": (is_open & missing, is_open & present),
-        "eye_out_of_frame": (~in_frame, in_frame),
+        "eye_out_of_frame": (~t["eye_in_frame"], t["eye_in_frame"]),
         "phone_pose_unknown": (np.full(n, not tag_seen), np.full(n, tag_seen)),
     }
     for r in REASONS:
@@ -163,15 +171,15 @@ def simulate_and_label(seed: int, root: Path, args: argparse.Namespace) -> tuple
     return sim, work, time.perf_counter() - t0
 
 
-def evaluate(sim: Path, work: Path) -> tuple[dict[str, Counts], int, int]:
-    """Counts per reason; and how many truth rows had no label row, and label rows in all."""
+def evaluate(sim: Path, work: Path) -> tuple[dict[str, Counts], int, int, int]:
+    """Counts per reason; truth rows without a label row; label rows in all; crops off the true iris."""
     labels = read_labels(work, columns=["session_id", "take_id", "frame_index", "eye", "reasons"])
     counts = {r: Counts() for r in REASONS}
-    unlabelled = 0
+    unlabelled = off_eye = 0
     records: dict[str, dict] = {}
     by_take: dict[tuple[str, str], pa.Table] = {}
-    for (s, t), part in _group(labels).items():
-        by_take[(s, t)] = part
+    for (sid, tid), part in _group(labels).items():
+        by_take[(sid, tid)] = part
     for truth_path in sorted((sim / "truth").glob("*/*.parquet")):
         key = (truth_path.parent.name, truth_path.stem)
         truth = pq.read_table(truth_path)
@@ -188,11 +196,29 @@ def evaluate(sim: Path, work: Path) -> tuple[dict[str, Counts], int, int]:
         picked = [r for r in rows if r is not None]
         reasons = [set(x) for x in lab["reasons"].take(pa.array(picked, pa.int64())).to_pylist()]
         t = {c: truth[c].to_numpy(zero_copy_only=False)[keep] for c in truth.column_names}
+        t["locator_err_radii"] = _locator_error(work, key, truth, keep)
+        off_eye += int((t["locator_err_radii"] > LOCATOR_MAX_RADII).sum())
         record = records.setdefault(key[0], json.loads((sim / "truth" / key[0] / "truth.json").read_text()))
         for reason, (pos, neg) in truth_classes(t, tag_in_photo(record, key[1])).items():
             pred = np.array([reason in rs for rs in reasons], bool)
             counts[reason].add(pred, pos, neg)
-    return counts, unlabelled, labels.num_rows
+    return counts, unlabelled, labels.num_rows, off_eye
+
+
+def _locator_error(work: Path, key: tuple[str, str], truth: pa.Table, keep: np.ndarray) -> np.ndarray:
+    """Distance of each ingested crop centre from the true iris centre, in true iris radii (0 if unknown)."""
+    path = work / "ingest" / "crops" / key[0] / f"{key[1]}.parquet"
+    if not path.is_file():
+        return np.zeros(int(keep.sum()))
+    crops = pq.read_table(path, columns=["frame_index", "eye", "iris_x_px", "iris_y_px"]).to_pylist()
+    at = {(c["frame_index"], c["eye"]): (c["iris_x_px"], c["iris_y_px"]) for c in crops}
+    rows = [r for r, k in zip(truth.to_pylist(), keep) if k]
+    err = np.zeros(len(rows))
+    for i, r in enumerate(rows):
+        x, y = at.get((r["frame_index"], r["eye"]), (None, None))
+        if x is not None and y is not None and r["iris_radius_px"]:
+            err[i] = np.hypot(x - r["iris_x_px"], y - r["iris_y_px"]) / r["iris_radius_px"]
+    return err
 
 
 def _group(labels: pa.Table) -> dict[tuple[str, str], pa.Table]:
@@ -253,9 +279,11 @@ def main(argv: list[str] | None = None) -> int:
         root = args.keep or Path(tmp)
         for seed in args.seeds:
             sim, work, secs = simulate_and_label(seed, root, args)
-            counts, unlabelled, rows = evaluate(sim, work)
+            counts, unlabelled, rows, off_eye = evaluate(sim, work)
             print_table(
-                f"seed {seed}: {rows} crops labelled, {unlabelled} truth rows without a label ({secs:.0f} s)",
+                f"seed {seed}: {rows} crops labelled, {unlabelled} truth rows without a label, {off_eye} crops "
+                f"centred > {LOCATOR_MAX_RADII} iris radii off the true iris (skipped but for eye_closed; "
+                f"{secs:.0f} s)",
                 counts,
             )
             for r in REASONS:

@@ -15,8 +15,7 @@ import numpy as np
 
 from capture.records import CROP_IRIS_RADII
 
-REBLUR_TAPS = 9  # Crete-Roffet et al. 2007: re-blur with a 9-tap box filter
-NOISE_SIGMA_PX = 1.0  # Gaussian pre-smoothing (native pixels) so noise does not count as sharp detail
+EDGE_SIGMA_PX = 0.5  # Gaussian pre-smoothing (native pixels) so sensor noise does not count as an edge
 OVER_LEVEL = 0.98  # luma at or above: saturated
 UNDER_LEVEL = 0.02  # luma at or below: crushed to black
 SPOT_MIN_CONTRAST = 0.35  # (peak - cornea mean) / peak: how far the spot must stand above its cornea
@@ -25,6 +24,10 @@ SPOT_LEVEL_DISC = 0.75  # the cornea's own level: mean luma within this share of
 SPOT_OVER_SCLERA = 0.05  # the spot's peak must outshine the mean sclera beside the iris by this much
 EDGE_TOL_PX = 1.0  # a spot boundary pixel this close to the search disc's rim lies on the cornea's edge
 LID_TOL_PX = 2.0  # ... or this close to (or beyond) the eyelid margin lies on the lid
+BLUR_DISC = 0.9  # sharpness is judged within this share of the limbus radius (iris, limbus edge, spot)
+EDGE_PCT = 99.5  # percentile of the directional derivative (and top of the luma range) taken as the edges'
+LOW_PCT = 1.0  # bottom of the luma range (pupil) for the contrast that normalises the derivative
+MIN_BLUR_PX = 20  # fewer pixels than this inside the lid opening: judge the whole disc
 
 
 @dataclass(frozen=True)
@@ -45,56 +48,44 @@ class CropMeasures:
     spot_edge_cut: float | None = None
 
 
-def _directional_kernels(taps: int) -> list[tuple[np.ndarray, tuple[int, int]]]:
-    """(re-blur kernel, unit step) for 0, 90, 45 and 135 degrees."""
-    h = np.full((1, taps), 1.0 / taps, np.float32)
-    d = np.eye(taps, dtype=np.float32) / taps
-    return [(h, (1, 0)), (h.T.copy(), (0, 1)), (d, (1, 1)), (np.fliplr(d).copy(), (-1, 1))]
+@functools.lru_cache(maxsize=64)
+def _blur_disc(n: int) -> np.ndarray:
+    """bool (n, n): the disc of BLUR_DISC limbus radii around an n-px crop's centre."""
+    c = (n - 1) / 2
+    yy, xx = np.mgrid[0:n, 0:n]
+    return np.asarray(np.hypot(xx - c, yy - c) <= BLUR_DISC * n / CROP_IRIS_RADII)
 
 
-_KERNELS = _directional_kernels(REBLUR_TAPS)
+def edge_steepness(
+    luma: np.ndarray, lids_crop_px: tuple[np.ndarray, np.ndarray] | None = None, scale: float = 1.0
+) -> np.ndarray:
+    """Steepness of the sharpest edges along 0, 90, 45 and 135 degrees, in limbus radii per edge width.
 
-
-def _pair(img: np.ndarray, step: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
-    """Two aligned views of ``img`` one ``step`` apart (for neighbour differences)."""
-    dx, dy = step
-    h, w = img.shape
-    a = img[max(dy, 0) : h + min(dy, 0), max(dx, 0) : w + min(dx, 0)]
-    b = img[max(-dy, 0) : h + min(-dy, 0), max(-dx, 0) : w + min(-dx, 0)]
-    return a, b
-
-
-def directional_sharpness(luma: np.ndarray) -> np.ndarray:
-    """Re-blur sharpness along 0, 90, 45, 135 degrees, each in [0, 1].
-
-    For each direction: the share of the image's neighbour differences that a 9-tap box blur along that
-    direction removes (Crete-Roffet, Dolmiere, Ladret and Nicolas, 2007). A sharp edge loses most of its
-    difference when blurred (high), an already blurred one little (low). Contrast and brightness cancel.
+    Within the iris disc (BLUR_DISC limbus radii) and, when the lids are given (crop pixels; ``scale``
+    takes them to ``luma``'s pixels), inside the lid opening, so the lids' own long edges
+    do not count: the EDGE_PCT percentile of the directional derivative over the luma range there
+    (EDGE_PCT minus LOW_PCT percentiles), times the limbus radius in pixels. A blur of length L limbus
+    radii brings the steepness across it down to about 1/L; a sharp limbus or spot edge stays at several.
+    Brightness and contrast cancel, the eye's size does too.
     """
-    out = np.zeros(4, np.float64)
-    for i, (k, step) in enumerate(_KERNELS):
-        blurred = cv2.filter2D(luma, cv2.CV_32F, k, borderType=cv2.BORDER_REFLECT)
-        d_img = cv2.absdiff(*_pair(luma, step))
-        d_blur = cv2.absdiff(*_pair(blurred, step))
-        total = cv2.sumElems(d_img)[0]
-        removed = cv2.max(cv2.subtract(d_img, d_blur), 0.0)  # type: ignore[call-overload]
-        kept = cv2.sumElems(removed)[0]
-        out[i] = kept / total if total > 1e-9 else 0.0
-    return out
-
-
-def motion_blur_score(sharp: np.ndarray) -> float:
-    """Directional blur: how much sharper the crop is across one direction than along it, in [0, 1].
-
-    Compares perpendicular pairs only (0 vs 90, 45 vs 135 degrees), so the diagonals' longer steps do not
-    count as anisotropy; defocus blurs all directions alike and scores near 0.
-    """
-    best = 0.0
-    for a, b in ((sharp[0], sharp[1]), (sharp[2], sharp[3])):
-        top = max(a, b)
-        if top > 1e-9:
-            best = max(best, abs(a - b) / top)
-    return float(best)
+    n = luma.shape[0]
+    img = cv2.GaussianBlur(np.ascontiguousarray(luma), (0, 0), EDGE_SIGMA_PX)
+    mask = _blur_disc(n)
+    if lids_crop_px is not None:
+        upper, lower = lids_crop_px
+        opening = aperture_mask((upper * scale, lower * scale), n)
+        inside = mask & opening
+        if np.count_nonzero(inside) >= MIN_BLUR_PX:
+            mask = inside
+    vals = img[mask]
+    lo, hi = np.percentile(vals, (LOW_PCT, EDGE_PCT))
+    contrast = hi - lo
+    if contrast < 1e-3:
+        return np.zeros(4)
+    gx = cv2.Sobel(img, cv2.CV_32F, 1, 0, ksize=3)[mask] / 8
+    gy = cv2.Sobel(img, cv2.CV_32F, 0, 1, ksize=3)[mask] / 8
+    grads = np.abs(np.stack([gx, gy, (gx + gy) * np.sqrt(0.5), (gx - gy) * np.sqrt(0.5)]))
+    return np.asarray(np.percentile(grads, EDGE_PCT, axis=1) / contrast * (n / CROP_IRIS_RADII), np.float64)
 
 
 @functools.lru_cache(maxsize=8)
@@ -125,17 +116,16 @@ def measure_crop(
     crop; the spot is searched within the limbus circle.
     """
     n = luma.shape[0]
-    disc, level_disc, sclera, rho, centre = _geometry(n)
+    disc, level_disc, sclera, rho, _ = _geometry(n)
     if native is not None and native.shape[0] >= 12:
-        _, _, _, _, ncentre = _geometry(native.shape[0])
-        patch = native[ncentre, ncentre]
+        steep = edge_steepness(native, lids_crop_px, native.shape[0] / n)
     else:
-        patch = luma[centre, centre]
-    # sensor noise is the sharpest thing in a blurred frame: take it out before judging edges
-    sharp = directional_sharpness(cv2.GaussianBlur(np.ascontiguousarray(patch), (0, 0), NOISE_SIGMA_PX))
+        steep = edge_steepness(luma, lids_crop_px, 1.0)
+    sharpness = float(steep.min())
+    top = float(steep.max())
     base = CropMeasures(
-        sharpness=float(sharp.min()),
-        motion_blur=motion_blur_score(sharp),
+        sharpness=sharpness,
+        motion_blur=1.0 - sharpness / top if top > 1e-9 else 0.0,
         exposure_over=float(np.count_nonzero(luma >= OVER_LEVEL)) / luma.size,
         exposure_under=float(np.count_nonzero(luma <= UNDER_LEVEL)) / luma.size,
         mean_luma=float(cv2.mean(luma)[0]),

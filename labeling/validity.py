@@ -34,7 +34,7 @@ from labeling import LabelingError
 from labeling.schema import REASONS
 
 # Bump when a score's definition changes: it is part of the thresholds hash, so old labels are redone.
-SCORING_VERSION = 1
+SCORING_VERSION = 2
 
 # Which thresholds feed each reason (names are protocols.loader.VALIDITY_KEYS); calibration fits these.
 REASON_THRESHOLDS: dict[str, tuple[str, ...]] = {
@@ -57,6 +57,8 @@ MASKS: dict[str, tuple[str, ...]] = {
     ),
     # A closed eye shows no cornea: its spot is hidden and its sharpness is the moving lid's, not the eye's.
     "eye_closed": ("spot_missing", "spot_occluded", "motion_blur"),
+    # A blur smears the spot into the iris: its contrast (spot_missing) and outline (spot_occluded) go too.
+    "motion_blur": ("spot_missing", "spot_occluded"),
 }
 
 # Crop measurements the scores read (CROP_SCHEMA names); the take's phone_pose_ok joins them per row.

@@ -41,11 +41,11 @@ take:
 subject_heights_m: [1.55, 1.90]
 
 # Validity thresholds (scores in labeling/validity.py), set on simulated 1920x1080 demo takes through real
-# ingest (benchmarks/validity_eval.py): crop-scale sharpness of clean crops is ~0.18-0.43 at this size, so
-# sharpness_min only catches severe defocus; see docs/labeling.md for what each reaches.
+# ingest (benchmarks/validity_eval.py): sharpness is edge steepness in limbus radii per edge width (clean
+# crops ~2.4-4.7, blurs of >= 0.3 iris radii ~0.9-2.5); see docs/labeling.md for what each reaches.
 validity:
-  sharpness_min: 0.12
-  motion_blur_max: 0.5
+  sharpness_min: 2.3
+  motion_blur_max: 0.7
   openness_min: 0.35
   spot_area_min_px: 6
   spot_occluded_max: 0.25

@@ -27,7 +27,7 @@ GOOD = {
     "tracked": False,
     "openness": 0.9,
     "blink_score": 0.05,
-    "sharpness": 0.8,
+    "sharpness": 4.0,  # edge steepness of a sharp crop (demo sharpness_min 2.3)
     "motion_blur": 0.1,
     "exposure_over": 0.01,
     "exposure_under": 0.05,
