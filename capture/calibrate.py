@@ -218,7 +218,14 @@ def calibrate_charuco(photos: Sequence[Path | str], board_spec: BoardSpec) -> Ca
         )
     # k3 is left at 0: phone cameras are corrected in the ISP, and a free k3 overfits where the board never
     # was (the photo's corners), moving a tag there by pixels (measured: 8 mm of phone position at 1.5 m).
-    rms, K, dist, _, _ = cv2.calibrateCamera(obj_all, img_all, size, None, None, flags=cv2.CALIB_FIX_K3)
+    # One OpenCV thread: the multithreaded solver changes the last digits run to run, and take rows must be
+    # byte-identical across runs. The caller's setting is restored.
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        rms, K, dist, _, _ = cv2.calibrateCamera(obj_all, img_all, size, None, None, flags=cv2.CALIB_FIX_K3)
+    finally:
+        cv2.setNumThreads(threads)
     return CameraIntrinsics(size[0], size[1], K, dist.reshape(-1), rms_px=float(rms), views=len(obj_all))
 
 

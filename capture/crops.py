@@ -24,7 +24,7 @@ import numpy as np
 import pyarrow as pa
 import simplejpeg
 
-from capture.decode import DecodedFrame, iter_frames
+from capture.decode import DecodedFrame, iter_frames, yuv420_to_rgb
 from capture.eyes import EyeFinder, FinderStats, shared_locator
 from capture.measure import CropMeasures, measure_crop
 from capture.records import CROP_IRIS_RADII, CROP_SCHEMA, EYES, LIMBUS_RADIUS_MM
@@ -33,8 +33,6 @@ DEFAULT_CROP_PX = 128
 DEFAULT_JPEG_QUALITY = 90
 _MARGIN_PX = 3  # extra stored pixels around the box so the bilinear warp never reads outside it
 NATIVE_MAX_PX = 160  # native-resolution patches larger than this are area-averaged down to it
-
-_SWS_COLORSPACE = {1: "ITU709", 4: "FCC", 5: "ITU601", 6: "ITU601", 7: "SMPTE240M", 9: "BT2020", 10: "BT2020"}
 
 
 @dataclass(frozen=True)
@@ -75,16 +73,11 @@ def crop_box_in_frame(x_px: float, y_px: float, radius_px: float, display_size: 
 
 
 def sws_colorspace(frame: DecodedFrame) -> str:
-    tagged = _SWS_COLORSPACE.get(int(frame.frame.colorspace or 2))
-    if tagged:
-        return tagged
-    return "ITU709" if min(frame.frame.width, frame.frame.height) >= 720 else "ITU601"
+    return frame.sws_colorspace
 
 
 def _color_range(frame: DecodedFrame) -> str:
-    if frame.frame.format.name.startswith("yuvj") or int(frame.frame.color_range or 0) == 2:
-        return "JPEG"
-    return "MPEG"
+    return frame.color_range
 
 
 def cut_crop(
@@ -196,18 +189,7 @@ def _round_up(v: int, m: int) -> int:
 
 
 def _yuv_to_rgb(frame: DecodedFrame, y: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """RGB uint8 of a small 4:2:0 image with swscale and the stream's own matrix and range."""
-    h, w = y.shape
-    fmt = "yuv420p10le" if frame.bit_depth == 10 else "yuv420p"
-    arr = np.concatenate([y.reshape(-1), u.reshape(-1), v.reshape(-1)]).reshape(h * 3 // 2, w)
-    out = av.VideoFrame.from_ndarray(arr, format=fmt).reformat(
-        format="rgb24",
-        src_colorspace=sws_colorspace(frame),
-        src_color_range=_color_range(frame),
-        dst_color_range="JPEG",
-        threads=1,  # an image this small gains nothing from threads; under a busy decoder they cost ms
-    )
-    return out.to_ndarray()
+    return yuv420_to_rgb(frame, y, u, v)
 
 
 def _box_to_rgb(frame: DecodedFrame, x0: int, y0: int, bw: int, bh: int) -> np.ndarray:

@@ -85,6 +85,9 @@ class Orientation:
         return np.rot90(stored, k=self.k) if self.k else stored
 
 
+_SWS_COLORSPACE = {1: "ITU709", 4: "FCC", 5: "ITU601", 6: "ITU601", 7: "SMPTE240M", 9: "BT2020", 10: "BT2020"}
+
+
 @dataclass
 class DecodedFrame:
     """One decoded frame: plane views in stored orientation and its presentation time.
@@ -109,6 +112,37 @@ class DecodedFrame:
     @property
     def luma(self) -> np.ndarray:
         return self.planes[0]
+
+    @property
+    def sws_colorspace(self) -> str:
+        """swscale's name for the stream's matrix; untagged: BT.709 from 720 lines up, BT.601 below."""
+        tagged = _SWS_COLORSPACE.get(int(self.frame.colorspace or 2))
+        if tagged:
+            return tagged
+        return "ITU709" if min(self.frame.width, self.frame.height) >= 720 else "ITU601"
+
+    @property
+    def color_range(self) -> str:
+        """swscale's name for the stream's range: "JPEG" (full) or "MPEG" (limited)."""
+        if self.frame.format.name.startswith("yuvj") or int(self.frame.color_range or 0) == 2:
+            return "JPEG"
+        return "MPEG"
+
+
+def yuv420_to_rgb(frame: DecodedFrame, y: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """RGB uint8 of a small 4:2:0 image cut or scaled from ``frame``'s planes, with swscale and the
+    stream's own matrix and range (the same conversion a player applies to the whole frame)."""
+    h, w = y.shape
+    fmt = "yuv420p10le" if frame.bit_depth == 10 else "yuv420p"
+    arr = np.concatenate([y.reshape(-1), u.reshape(-1), v.reshape(-1)]).reshape(h * 3 // 2, w)
+    out = av.VideoFrame.from_ndarray(arr, format=fmt).reformat(
+        format="rgb24",
+        src_colorspace=frame.sws_colorspace,
+        src_color_range=frame.color_range,
+        dst_color_range="JPEG",
+        threads=1,  # an image this small gains nothing from threads; under a busy decoder they cost ms
+    )
+    return out.to_ndarray()
 
 
 def plane_view(frame: av.VideoFrame, index: int, dtype: type[np.generic]) -> np.ndarray:

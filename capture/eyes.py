@@ -14,10 +14,12 @@ All coordinates in results are full-resolution pixels in display orientation (pi
 
 from __future__ import annotations
 
+import atexit
 import functools
 import importlib.metadata
 import logging
 import os
+import threading
 import zipfile
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -27,6 +29,10 @@ import numpy as np
 
 from capture.decode import DecodedFrame, Orientation
 from capture.records import EYES, LocatorError
+
+# MediaPipe's C++ logging (glog) prints many lines per take on stderr; it reads this once, when mediapipe is
+# first imported, which happens lazily below, after this line.
+os.environ.setdefault("GLOG_minloglevel", "2")
 
 log = logging.getLogger(__name__)
 
@@ -122,7 +128,6 @@ class FaceLocator:
     what the process saw before. Use as a context manager, or call :meth:`close`."""
 
     def __init__(self, model_path: Path | str | None = None, min_confidence: float = 0.3):
-        os.environ.setdefault("GLOG_minloglevel", "2")  # MediaPipe's C++ logging is chatty on stderr
         from mediapipe.tasks.python import BaseOptions, vision
 
         path = Path(model_path) if model_path else default_model_path()
@@ -520,5 +525,28 @@ class EyeFinder:
 
 @functools.lru_cache(maxsize=2)
 def shared_locator(model_path: str | None = None) -> FaceLocator:
-    """One locator per process and model (worker processes reuse it across takes; it holds no state)."""
-    return FaceLocator(model_path)
+    """One locator per process and model (worker processes reuse it across takes; it holds no state).
+
+    Closed at interpreter exit: left to the garbage collector, MediaPipe's ``__del__`` runs after its
+    modules are torn down and prints "Exception ignored in FaceLandmarker.__del__ ... TypeError".
+    """
+    locator = FaceLocator(model_path)
+    _close_at_exit(locator)
+    return locator
+
+
+def _close_at_exit(locator: FaceLocator) -> None:
+    """Close ``locator`` before interpreter shutdown tears down what MediaPipe's close needs.
+
+    MediaPipe closes through a ``concurrent.futures`` executor, which is shut down by the threading
+    module's exit hooks, before ``atexit`` callbacks run; so the close is registered there too (those
+    hooks run last-registered first, and this one comes after concurrent.futures' own).
+    """
+    register = getattr(threading, "_register_atexit", None)
+    if register is not None:
+        try:
+            register(locator.close)
+            return
+        except RuntimeError:  # already shutting down
+            pass
+    atexit.register(locator.close)

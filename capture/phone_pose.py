@@ -78,7 +78,9 @@ def _reject(reason: str, message: str, **kw: object) -> PhonePose:
 def _detector(family: str, quad_decimate: float):
     from pupil_apriltags import Detector
 
-    return Detector(families=family, nthreads=1, quad_decimate=quad_decimate, refine_edges=1)
+    # nthreads=1 corrupts the heap (segfaults) on 12 MP photos of a noisy tagless wall (reproduced by the
+    # simulator engineer); nthreads=2 was clean in 20 runs of the same photo.
+    return Detector(families=family, nthreads=2, quad_decimate=quad_decimate, refine_edges=1)
 
 
 def tag_object_points(size_m: float) -> np.ndarray:
