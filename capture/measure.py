@@ -15,7 +15,7 @@ import numpy as np
 
 from capture.records import CROP_IRIS_RADII
 
-EDGE_SIGMA_PX = 0.5  # Gaussian pre-smoothing (native pixels) so sensor noise does not count as an edge
+EDGE_SIGMA_PX = 0.3  # Gaussian pre-smoothing (native pixels) so sensor noise does not count as an edge
 OVER_LEVEL = 0.98  # luma at or above: saturated
 UNDER_LEVEL = 0.02  # luma at or below: crushed to black
 SPOT_MIN_CONTRAST = 0.35  # (peak - cornea mean) / peak: how far the spot must stand above its cornea
@@ -24,8 +24,8 @@ SPOT_LEVEL_DISC = 0.75  # the cornea's own level: mean luma within this share of
 SPOT_OVER_SCLERA = 0.05  # the spot's peak must outshine the mean sclera beside the iris by this much
 EDGE_TOL_PX = 1.0  # a spot boundary pixel this close to the search disc's rim lies on the cornea's edge
 LID_TOL_PX = 2.0  # ... or this close to (or beyond) the eyelid margin lies on the lid
-BLUR_DISC = 0.9  # sharpness is judged within this share of the limbus radius (iris, limbus edge, spot)
-EDGE_PCT = 99.5  # percentile of the directional derivative (and top of the luma range) taken as the edges'
+BLUR_DISC = 1.25  # sharpness is judged within this share of the limbus radius (iris, limbus edge, spot)
+EDGE_PCT = 99.8  # percentile of the directional derivative (and top of the luma range) taken as the edges'
 LOW_PCT = 1.0  # bottom of the luma range (pupil) for the contrast that normalises the derivative
 MIN_BLUR_PX = 20  # fewer pixels than this inside the lid opening: judge the whole disc
 

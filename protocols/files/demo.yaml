@@ -42,9 +42,9 @@ subject_heights_m: [1.55, 1.90]
 
 # Validity thresholds (scores in labeling/validity.py), set on simulated 1920x1080 demo takes through real
 # ingest (benchmarks/validity_eval.py): sharpness is edge steepness in limbus radii per edge width (clean
-# crops ~2.4-4.7, blurs of >= 0.3 iris radii ~0.9-2.5); see docs/labeling.md for what each reaches.
+# crops mostly 2.8-5, blurs of >= 0.3 iris radii mostly under 2.75); see docs/labeling.md for what each reaches.
 validity:
-  sharpness_min: 2.3
+  sharpness_min: 2.75
   motion_blur_max: 0.7
   openness_min: 0.35
   spot_area_min_px: 6

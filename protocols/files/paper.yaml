@@ -57,7 +57,7 @@ subject_heights_m: [1.50, 1.95]
 
 # Per-crop validity thresholds (see labeling/); scores are defined there.
 validity:
-  sharpness_min: 5.0  # edge steepness: the real eye photo in tests scores 9.2, its blurred copies 3.2-4.0 (not calibrated on 4K takes)
+  sharpness_min: 5.0  # edge steepness: the real eye photo in tests scores 11.0, its blurred copies 3.2-4.2 (not calibrated on 4K takes)
   motion_blur_max: 0.7
   openness_min: 0.35
   spot_area_min_px: 6

@@ -165,6 +165,30 @@ def test_sharpness_falls_with_blur_and_motion_blur_is_directional() -> None:
     assert moved.motion_blur > 2 * defocus.motion_blur
 
 
+def test_sharpness_ignores_lid_edges_outside_the_opening() -> None:
+    """A hard lid margin across the top of a blurred eye must not make the crop read sharp."""
+    upper = np.array([[10, 64], [30, 40], [64, 34], [98, 40], [118, 64]], np.float64)
+    lower = np.array([[10, 64], [30, 92], [64, 98], [98, 92], [118, 64]], np.float64)
+    blurred = cv2.GaussianBlur(_eye(), (0, 0), 4)
+    with_lid = blurred.copy()
+    with_lid[:30] = 0.05  # dark lashes with a razor-sharp edge, all above the upper lid
+    sharp = measure_crop(_eye(), (upper, lower)).sharpness
+    a, b = measure_crop(blurred, (upper, lower)).sharpness, measure_crop(with_lid, (upper, lower)).sharpness
+    assert b == pytest.approx(a, rel=0.1) and b < 0.6 * sharp
+    # without the lids the lashes' long horizontal edge counts, and reads as a directional blur
+    assert measure_crop(with_lid).motion_blur > measure_crop(with_lid, (upper, lower)).motion_blur + 0.2
+
+
+def test_sharpness_in_limbus_radii_per_edge_width() -> None:
+    """A streak of L limbus radii leaves an edge steepness across it of about 1/L (within a factor 2)."""
+    r = N / CROP_IRIS_RADII
+    for length_radii in (0.5, 1.0):
+        taps = int(round(length_radii * r))
+        k = np.full((1, taps), 1 / taps, np.float32)
+        m = measure_crop(cv2.filter2D(_eye(), -1, k, borderType=cv2.BORDER_REFLECT))
+        assert 0.5 / length_radii < m.sharpness < 2 / length_radii
+
+
 def test_exposure_fractions() -> None:
     img = _eye(spot=None)
     img[:32] = 1.0
