@@ -259,9 +259,13 @@ def crop_video(
     """
     cv2.setNumThreads(1)
     finder = EyeFinder(shared_locator(model_path), every_n=every_n)
-    cols: dict[str, list] = {name: [] for name in CROP_SCHEMA.names}
     px_per_mm = crop_px_per_mm(crop_px)
     frames = crops = 0
+    # one tuple per row in _ROW_COLUMNS order (a dict per row cost ~0.3 ms a frame); JPEG and measurements
+    # are filled in by row index when they come back
+    rows: list[tuple] = []
+    jpegs: list[bytes | None] = []
+    measures: list[CropMeasures | None] = []
     # JPEG and measurements run on a helper thread (OpenCV and simplejpeg release the GIL), so they use
     # cycles the decoder leaves idle instead of holding up the next frame; at most _PENDING crops wait.
     finishing: list[tuple[int, Future[tuple[bytes, CropMeasures]]]] = []
@@ -269,51 +273,65 @@ def crop_video(
         for frame in iter_frames(video, threads=decode_threads):
             found = finder.locate(frame)
             iod = found.inter_ocular_px
+            tracked = not found.detected
             for eye in EYES:
                 st = found.eyes.get(eye)
                 crop = cut_crop(frame, st.x_px, st.y_px, st.radius_px, crop_px) if st is not None else None
                 if crop is not None and st is not None:
                     lids = (crop.to_crop(st.upper_lid), crop.to_crop(st.lower_lid))
-                    finishing.append(
-                        (len(cols["take_id"]), pool.submit(_finish_crop, crop, lids, jpeg_quality))
-                    )
+                    finishing.append((len(rows), pool.submit(_finish_crop, crop, lids, jpeg_quality)))
                     if len(finishing) - _PENDING >= 0 and not finishing[-_PENDING][1].done():
                         finishing[-_PENDING][1].result()  # bound the crops held in memory
                     crops += 1
-                row = {
-                    "take_id": take_id,
-                    "session_id": session_id,
-                    "frame_index": frame.index,
-                    "time_s": frame.time_s,
-                    "eye": eye,
-                    "face_found": found.face_found,
-                    "face_score": found.face_score,
-                    "eye_in_frame": crop is not None,
-                    "tracked": not found.detected,
-                    "iris_x_px": st.x_px if st else None,
-                    "iris_y_px": st.y_px if st else None,
-                    "iris_radius_px": st.radius_px if st else None,
-                    "inter_ocular_px": iod,
-                    "openness": st.openness if st else None,
-                    "blink_score": st.blink_score if st else None,
-                    "crop_jpeg": None,
-                    "crop_px": crop_px if crop is not None else None,
-                    "crop_px_per_mm": px_per_mm if crop is not None else None,
-                    **_measure_columns(None),
-                }
-                for k, v in row.items():
-                    cols[k].append(v)
+                cut = crop is not None
+                if st is None:
+                    rows.append(
+                        (frame.index, frame.time_s, eye, found.face_found, found.face_score, cut, tracked)
+                        + (None,) * 3
+                        + (iod, None, None, None, None)
+                    )
+                else:
+                    rows.append(
+                        (frame.index, frame.time_s, eye, found.face_found, found.face_score, cut, tracked)
+                        + (st.x_px, st.y_px, st.radius_px, iod, st.openness, st.blink_score)
+                        + ((crop_px, px_per_mm) if cut else (None, None))
+                    )
+                jpegs.append(None)
+                measures.append(None)
             frames += 1
         for i, fut in finishing:
-            jpeg, m = fut.result()
-            cols["crop_jpeg"][i] = jpeg
-            for k, v in _measure_columns(m).items():
-                cols[k][i] = v
+            jpegs[i], measures[i] = fut.result()
+    n = len(rows)
+    cols: dict[str, list] = {"take_id": [take_id] * n, "session_id": [session_id] * n}
+    for name, values in zip(_ROW_COLUMNS, zip(*rows, strict=True) if rows else [()] * len(_ROW_COLUMNS)):
+        cols[name] = list(values)
+    cols["crop_jpeg"] = jpegs
+    per_crop = [_measure_columns(m) for m in measures]
+    for name in _MEASURE_COLUMNS:
+        cols[name] = [m[name] for m in per_crop]
+    cols = {name: cols[name] for name in CROP_SCHEMA.names}
     table = pa.Table.from_pydict(cols, schema=CROP_SCHEMA)
     return CropRows(table, frames, crops, finder.stats)
 
 
 _PENDING = 64
+_ROW_COLUMNS = (
+    "frame_index",
+    "time_s",
+    "eye",
+    "face_found",
+    "face_score",
+    "eye_in_frame",
+    "tracked",
+    "iris_x_px",
+    "iris_y_px",
+    "iris_radius_px",
+    "inter_ocular_px",
+    "openness",
+    "blink_score",
+    "crop_px",
+    "crop_px_per_mm",
+)
 
 
 def _finish_crop(
