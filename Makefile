@@ -35,13 +35,26 @@ unit: setup
 
 test: setup browser lint typecheck unit
 
+# Every stage, end to end, on a simulated study: plan -> simulate -> check -> sweep -> ingest -> label ->
+# report -> dataset -> split -> train -> evaluate -> Rerun recordings. See README "What make demo writes".
+CISKIT := $(VENV)/bin/ciskit
 demo: setup
 	rm -rf $(DEMO_OUT)
-	$(VENV)/bin/ciskit protocol plan demo --subject S01 --out $(DEMO_OUT)/plan
-	$(VENV)/bin/ciskit simulate demo --subjects 2 --seed 7 --out $(DEMO_OUT)/sessions
-	$(VENV)/bin/ciskit protocol check $(DEMO_OUT)/sessions/S01-D2
-	$(VENV)/bin/ciskit simulate sweep demo D2 --out $(DEMO_OUT)/sweep
-	@echo "demo finished: see $(DEMO_OUT)/"
+	$(CISKIT) protocol plan demo --subject S01 --out $(DEMO_OUT)/plan
+	$(CISKIT) simulate demo --subjects 2 --seed 7 --out $(DEMO_OUT)/sessions
+	$(CISKIT) protocol check $(DEMO_OUT)/sessions/S01-D2
+	$(CISKIT) simulate sweep demo D2 --out $(DEMO_OUT)/sweep
+	$(CISKIT) ingest $(DEMO_OUT)/sessions/S01-D2 $(DEMO_OUT)/sessions/S02-D2 --out $(DEMO_OUT)/work --progress
+	$(CISKIT) label $(DEMO_OUT)/work
+	$(CISKIT) report $(DEMO_OUT)/work --out $(DEMO_OUT)/report
+	$(CISKIT) dataset build $(DEMO_OUT)/work --out $(DEMO_OUT)/dataset
+	$(CISKIT) dataset split $(DEMO_OUT)/dataset --scheme protocol --seed 0
+	$(CISKIT) dataset verify $(DEMO_OUT)/dataset
+	$(CISKIT) train $(DEMO_OUT)/dataset --split protocol --out $(DEMO_OUT)/run --config demo
+	$(CISKIT) evaluate $(DEMO_OUT)/run
+	$(CISKIT) inspect $(DEMO_OUT)/sessions/S01-D2 --work $(DEMO_OUT)/work --out $(DEMO_OUT)/inspect-S01-D2.rrd --verify
+	$(CISKIT) inspect $(DEMO_OUT)/run --out $(DEMO_OUT)/inspect-run.rrd --verify
+	@echo "demo finished: report $(DEMO_OUT)/report/report.html, recordings $(DEMO_OUT)/inspect-*.rrd, run $(DEMO_OUT)/run/eval/"
 
 clean:
 	rm -rf $(DEMO_OUT) .pytest_cache .mypy_cache .ruff_cache

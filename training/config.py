@@ -1,6 +1,6 @@
 """The training configuration: one dataclass, saved beside every run and inside every checkpoint.
 
-Two presets ship: ``paper`` (VGG16 at full width on 224 px crops, as the paper trains it) and ``small``
+Presets: ``paper`` (VGG16 at full width on 224 px crops, as the paper trains it), ``small`` and ``demo``
 (a narrow VGG16 on 64 px crops that trains in minutes on two CPU cores, for tests and demos).
 """
 
@@ -155,6 +155,9 @@ PRESETS: dict[str, dict[str, Any]] = {
         "num_workers": 0,
     },
 }
+# `make demo`: the small network on every 3rd frame (30 fps takes: neighbours are near copies), one thread
+# (two torch threads were slower than one on a busy 2-core machine), so the demo's training takes minutes.
+PRESETS["demo"] = {**PRESETS["small"], "epochs": 5, "frame_stride": 3, "threads": 1}
 
 
 def load_config(name_or_path: str | Path | None) -> TrainConfig:
