@@ -164,7 +164,9 @@ def main() -> int:
         return 2
     args.out.mkdir(parents=True, exist_ok=True)
     summary = []
-    codecs = args.codecs.split(",") + ([f"hevc@{args.hevc_bitrate}"] if args.hevc_bitrate else [])
+    codecs = [c for c in args.codecs.split(",") if c] + (
+        [f"hevc@{args.hevc_bitrate}"] if args.hevc_bitrate else []
+    )
     for codec in codecs:
         if codec.startswith("hevc@"):
             base = simulate(args.out / "sim-h264", "h264", args.duration_s, args.crf)
