@@ -20,6 +20,7 @@ import logging
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -74,13 +75,37 @@ def _reject(reason: str, message: str, **kw: object) -> PhonePose:
     return PhonePose(False, reason, message, **kw)  # type: ignore[arg-type]
 
 
-@functools.lru_cache(maxsize=4)
-def _detector(family: str, quad_decimate: float):
+def safe_detector(**kwargs: Any):
+    """A pupil_apriltags Detector that is freed in the right order.
+
+    pupil-apriltags 1.0.4's ``Detector.__del__`` destroys the tag families first and the detector after,
+    and ``apriltag_detector_destroy`` then reads the freed families (quick_decode_uninit): a use-after-free
+    that segfaulted test runs at random (pupil-labs/apriltags#46; the same fix went into duckietown's fork,
+    lib-dt-apriltags#26). Destroying the detector first is libapriltag's own documented order.
+    """
     from pupil_apriltags import Detector
 
-    # nthreads=1 corrupts the heap (segfaults) on 12 MP photos of a noisy tagless wall (reproduced by the
-    # simulator engineer); nthreads=2 was clean in 20 runs of the same photo.
-    return Detector(families=family, nthreads=2, quad_decimate=quad_decimate, refine_edges=1)
+    class _SafeDetector(Detector):
+        def __del__(self) -> None:
+            ptr = getattr(self, "tag_detector_ptr", None)
+            if ptr is None:
+                return
+            self.libc.apriltag_detector_destroy.restype = None
+            self.libc.apriltag_detector_destroy(ptr)
+            self.tag_detector_ptr = None
+            for family, tf in self.tag_families.items():
+                destroy = getattr(self.libc, f"{family}_destroy")
+                destroy.restype = None
+                destroy(tf)
+
+    return _SafeDetector(**kwargs)
+
+
+@functools.lru_cache(maxsize=4)
+def _detector(family: str, quad_decimate: float):
+    # nthreads=1 corrupted the heap on 12 MP photos of a noisy tagless wall (reproduced by the simulator
+    # engineer, before the destroy-order fix above); nthreads=2 was clean in 20 runs of the same photo.
+    return safe_detector(families=family, nthreads=2, quad_decimate=quad_decimate, refine_edges=1)
 
 
 def tag_object_points(size_m: float) -> np.ndarray:

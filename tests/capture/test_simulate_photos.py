@@ -12,6 +12,7 @@ import pytest
 import simplejpeg
 import yaml
 
+from capture.phone_pose import safe_detector
 from capture.simulate.charuco import BOARD_FILE, CharucoSpec, write_calibration
 from capture.simulate.tagphoto import (
     REAR_CAMERA,
@@ -39,7 +40,7 @@ def _angle_deg(A: np.ndarray, B: np.ndarray) -> float:
 def detector() -> pupil_apriltags.Detector:
     # nthreads=1 corrupts libapriltag's heap on large photos of a noisy wall without a tag (3.1.0, seen
     # here as segfaults in Detector.__del__); two threads do not.
-    return pupil_apriltags.Detector(families="tag36h11", quad_decimate=2.0, nthreads=2)
+    return safe_detector(families="tag36h11", quad_decimate=2.0, nthreads=2)
 
 
 @pytest.mark.parametrize(
