@@ -12,6 +12,7 @@ import contextlib
 import hashlib
 import json
 import logging
+import multiprocessing
 import struct
 import time
 from collections.abc import Mapping
@@ -191,7 +192,13 @@ def label_work_dir(
 
         bar = tqdm(total=len(jobs), unit="take", desc="label")
     labelled = 0
-    pool = ProcessPoolExecutor(max_workers=workers) if workers > 1 and len(jobs) > 1 else None
+    # forkserver, not fork: the caller may hold threads (Ray's client, MediaPipe, tqdm's monitor) and a
+    # forked child inherits their locks; the CI suite deadlocked here after the Ray tests.
+    pool = (
+        ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("forkserver"))
+        if workers > 1 and len(jobs) > 1
+        else None
+    )
     try:
         results = (
             pool.map(_label_job_safe, [j for _, j in jobs], chunksize=8)
