@@ -167,7 +167,7 @@ def make_fixture(root: Path, n_takes: int = 2, frames: int = FRAMES, label: bool
                         "crop_jpeg": crop_jpeg(i),
                         "crop_px": CROP_PX,
                         "crop_px_per_mm": 4.0,
-                        "sharpness": 0.8,
+                        "sharpness": 6.0,  # edge steepness in limbus radii (capture.measure): a sharp crop
                         "motion_blur": 0.1,
                         "exposure_over": 0.01,
                         "exposure_under": 0.05,

@@ -15,7 +15,10 @@ def test_config_round_trips_through_its_file(tmp_path, suffix):
 
 def test_presets_differ_where_they_should():
     paper, small = load_config("paper"), load_config("small")
-    assert set(PRESETS) == {"paper", "small"}
+    assert set(PRESETS) == {"paper", "small", "demo"}
+    demo = load_config("demo")  # the small network on fewer frames, for `make demo`
+    assert (demo.input_px, demo.width_multiplier) == (small.input_px, small.width_multiplier)
+    assert demo.frame_stride > small.frame_stride and demo.threads == 1
     assert (paper.input_px, paper.width_multiplier, paper.pool_px, paper.hidden) == (224, 1.0, 7, 4096)
     assert small.input_px == 64 and small.width_multiplier < 1
     assert load_config(None) == TrainConfig()
