@@ -430,7 +430,10 @@ def write_report(
     protos: dict[str, Protocol] = {}
     for t in takes:
         protos.setdefault(t["field"], cache.for_take(t))
-    labelled_takes = len(set(labels["take_id"].to_pylist()))
+    # every subject records the same take ids: a take is (session, take id)
+    labelled_takes = len(
+        set(zip(labels["session_id"].to_pylist(), labels["take_id"].to_pylist(), strict=True))
+    )
     refs = sorted({p.ref for p in protos.values()})
     body = [
         f"<h1>ciskit validity report</h1><p>Work dir <code>{html.escape(str(work))}</code>, protocol "
