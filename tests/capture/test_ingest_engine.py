@@ -126,35 +126,11 @@ def test_cli_with_a_worker_pool(
     from ciskit.cli import main
 
     sess, proto = session
-    rc = main(
-        [
-            "ingest",
-            str(sess),
-            "--out",
-            str(tmp_path / "w"),
-            "--workers",
-            "2",
-            "--protocol",
-            str(proto),
-            "--every-n",
-            "10",
-        ]
-    )
+    args = ["ingest", str(sess), "--out", str(tmp_path / "w"), "--workers", "2"]
+    args += ["--protocol", str(proto), "--every-n", "10"]
+    rc = main(args)
     assert rc == 0
     out = capsys.readouterr().out
     assert "ingested 6 takes (120 frames, 240 crops" in out
-    rc = main(
-        [
-            "ingest",
-            str(sess),
-            "--out",
-            str(tmp_path / "w"),
-            "--workers",
-            "2",
-            "--protocol",
-            str(proto),
-            "--every-n",
-            "10",
-        ]
-    )
+    rc = main(args)  # the same command again: every take is finished
     assert rc == 0 and "6 skipped" in capsys.readouterr().out
