@@ -78,14 +78,43 @@ def edge_steepness(
         if np.count_nonzero(inside) >= MIN_BLUR_PX:
             mask = inside
     vals = img[mask]
-    lo, hi = np.percentile(vals, (LOW_PCT, EDGE_PCT))
+    lo, hi = _percentiles(vals, (LOW_PCT, EDGE_PCT))
     contrast = hi - lo
     if contrast < 1e-3:
         return np.zeros(4)
     gx = cv2.Sobel(img, cv2.CV_32F, 1, 0, ksize=3)[mask] / 8
     gy = cv2.Sobel(img, cv2.CV_32F, 0, 1, ksize=3)[mask] / 8
     grads = np.abs(np.stack([gx, gy, (gx + gy) * np.sqrt(0.5), (gx - gy) * np.sqrt(0.5)]))
-    return np.asarray(np.percentile(grads, EDGE_PCT, axis=1) / contrast * (n / CROP_IRIS_RADII), np.float64)
+    return np.asarray(_percentiles(grads, (EDGE_PCT,))[0] / contrast * (n / CROP_IRIS_RADII), np.float64)
+
+
+def _percentiles(values: np.ndarray, pcts: tuple[float, ...]) -> list[np.ndarray]:
+    """np.percentile's default (linear) percentiles along the last axis, exactly, at a fraction of its cost
+    (which matters at 41 million crops): a high percentile needs only the top few values, so those are
+    partitioned alone when a cheap threshold (half way from the mean to the max) keeps enough of them; a low
+    one the same way from the bottom."""
+    rows = values.reshape(-1, values.shape[-1])
+    n = rows.shape[1]
+    out = np.empty((len(pcts), rows.shape[0]), np.float64)
+    for r, row in enumerate(rows):
+        for j, p in enumerate(pcts):
+            pos = p / 100 * (n - 1)
+            i = int(pos)
+            i1 = min(i + 1, n - 1)
+            need = n - i  # values at or above sorted index i
+            pool, off = row, 0
+            if need * 8 < n:
+                cut = row[row >= 0.5 * (float(row.mean()) + float(row.max()))]
+                if cut.size >= need:
+                    pool, off = cut, n - cut.size
+            elif (i1 + 1) * 8 < n:  # a low percentile: the bottom few values, the same way
+                cut = row[row <= 0.5 * (float(row.mean()) + float(row.min()))]
+                if cut.size > i1:
+                    pool = cut
+            part = np.partition(pool, sorted({i - off, i1 - off}))
+            a, b = float(part[i - off]), float(part[i1 - off])
+            out[j, r] = a + (pos - i) * (b - a)
+    return [o.reshape(values.shape[:-1]) if values.ndim > 1 else o[0] for o in out]
 
 
 @functools.lru_cache(maxsize=8)
