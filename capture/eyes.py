@@ -252,29 +252,45 @@ def display_patch(frame: DecodedFrame, x: float, y: float, half: int) -> tuple[n
     return orient.rotate(box).astype(np.float32) / frame.max_value, x0, y0
 
 
-def fit_limbus(frame: DecodedFrame, eye: EyeState, passes: int = 2) -> tuple[float, float, float] | None:
+def fit_limbus(
+    frame: DecodedFrame, eye: EyeState, passes: int = 4, prior_radius_px: float | None = None
+) -> tuple[float, float, float] | None:
     """(x, y, horizontal radius) of the limbus near ``eye``, in display pixels; None when not trustworthy.
 
-    Runs :func:`fit_limbus_once` ``passes`` times, each search centred on the last result, so an initial
-    guess off by up to about twice the search window still converges.
+    Runs :func:`fit_limbus_once` up to ``passes`` times, each search centred on the last best circle, until
+    the best circle lies inside its search window (a clear optimum) and moved less than a pixel. The locator
+    can be off by more than one window (half an iris radius up, on a narrow eye seen from below): a best
+    circle on the window's border is a direction to search in, not an answer. ``prior_radius_px`` (this
+    eye's radius from earlier detections) is the radius used where only one lateral arc is visible.
     """
     fit = None
     for _ in range(passes):
-        again = fit_limbus_once(frame, eye)
+        again = fit_limbus_once(frame, eye, prior_radius_px)
         if again is None:
-            return fit
-        fit = again
-        eye = replace(eye, x_px=fit[0], y_px=fit[1])
+            return None
+        x, y, r, inside = again
+        if inside:
+            fit = (x, y, r)
+            if abs(x - eye.x_px) < 1.0 and abs(y - eye.y_px) < 1.0:
+                break
+        eye = replace(eye, x_px=x, y_px=y)
     return fit
 
 
-def fit_limbus_once(frame: DecodedFrame, eye: EyeState) -> tuple[float, float, float] | None:
-    """(x, y, horizontal radius) of the limbus near ``eye``, in display pixels; None when not trustworthy.
+def fit_limbus_once(
+    frame: DecodedFrame, eye: EyeState, prior_radius_px: float | None = None
+) -> tuple[float, float, float, bool] | None:
+    """(x, y, horizontal radius, inside) of the best limbus circle near ``eye``, in display pixels; None
+    when no circle has a trustworthy edge. ``inside``: the best centre is not on the search window's border.
 
     A Daugman-style search: circles over a grid of centres within REFINE_SEARCH_RADII iris radii and of
     radii 0.85-1.25 r; the score is the radial luma step (dark iris to bright sclera) on the weaker of the two
     lateral arcs (+-40 degrees about horizontal, where the lids do not cover the limbus). Runs on a patch
     resampled so the iris radius is about 10 px, so it costs the same at any resolution (~1 ms).
+
+    An eye looking into its corner hides one lateral arc behind the lid corner: where most of an arc lies
+    outside the lid opening, only the other arc scores, at ``prior_radius_px`` or else the locator's radius
+    (one arc fixes the centre across it, not the radius); with both hidden there is nothing to fit.
     """
     r = eye.radius_px
     if r < REFINE_MIN_RADIUS_PX:
@@ -287,7 +303,7 @@ def fit_limbus_once(frame: DecodedFrame, eye: EyeState) -> tuple[float, float, f
     f = REFINE_TARGET_RADIUS_PX / r
     n = max(8, int(round(patch.shape[0] * f)))
     sp = cv2.resize(patch, (n, n), interpolation=cv2.INTER_AREA if f < 1 else cv2.INTER_CUBIC)
-    sp = cv2.GaussianBlur(sp, (0, 0), 0.8)
+    sp = _paint_out_reflection(cv2.GaussianBlur(sp, (0, 0), 0.8))
     fs = n / patch.shape[0]
     cx0, cy0 = (eye.x_px - x0 + 0.5) * fs - 0.5, (eye.y_px - y0 + 0.5) * fs - 0.5
     rs = r * fs
@@ -309,25 +325,86 @@ def fit_limbus_once(frame: DecodedFrame, eye: EyeState) -> tuple[float, float, f
     half_na = na // 2  # angles: the right arc first, then the left one
     arcs = vals.reshape(nc, nr, 2, half_na).mean(axis=3)  # (centres, radii, side)
     steps = arcs[:, 2:] - arcs[:, :-2]  # radial derivative at radii[1:-1], per side
-    # a limbus has an edge on both sides; a lid, the pupil or iris texture rarely lines up on both (the
-    # weaker side counts most; a little of the stronger one keeps an eye looking into its corner)
-    step = 0.75 * steps.min(axis=2) + 0.25 * steps.max(axis=2)
+    visible = _arcs_in_opening(eye, x0, y0, fs, n, cx0, cy0, rs, ca, sa)
+    if not visible.any():
+        return None
+    if visible.all():
+        # a limbus has an edge on both sides; a lid, the pupil or iris texture rarely lines up on both (the
+        # weaker side counts most; a little of the stronger one keeps an eye looking into its corner)
+        step = 0.75 * steps.min(axis=2) + 0.25 * steps.max(axis=2)
+    else:
+        step = np.full(steps.shape[:2], -np.inf, np.float32)
+        k_r = int(np.abs(radii[1:-1] - (prior_radius_px or r) * fs).argmin())
+        step[:, k_r] = steps[:, k_r, int(visible.argmax())]
     score = step.max(axis=1)
     k = int(score.argmax())
     if score[k] < REFINE_MIN_STEP:
         return None
     grid = score.reshape(len(offs), len(offs))
     iy, ix = divmod(k, len(offs))
-    if ix in (0, len(offs) - 1) or iy in (0, len(offs) - 1):
-        return None  # the best circle is on the search border: not a clear optimum
-    dx = _parabola(grid, ix, iy, axis=1) * 0.5
-    dy = _parabola(grid, ix, iy, axis=0) * 0.5
+    inside = 0 < ix < len(offs) - 1 and 0 < iy < len(offs) - 1
+    dx = _parabola(grid, ix, iy, axis=1) * 0.5 if inside else 0.0
+    dy = _parabola(grid, ix, iy, axis=0) * 0.5 if inside else 0.0
     radius = radii[1 + int(step[k].argmax())]
     return (
         x0 + (gx.reshape(-1)[k] + dx + 0.5) / fs - 0.5,
         y0 + (gy.reshape(-1)[k] + dy + 0.5) / fs - 0.5,
         float(radius / fs),
+        inside,
     )
+
+
+SPOT_OVER_P80 = 0.15  # a reflection stands this far (of full scale) above the patch's 80th percentile
+
+
+def _paint_out_reflection(patch: np.ndarray) -> np.ndarray:
+    """The patch with its corneal reflection (the window's image, brighter than anything else around the
+    eye) painted iris-dark: the reflection's edge inside the iris is a dark-to-bright step as strong as the
+    limbus, and a big spot near the limbus otherwise pulls the circle onto its own edge."""
+    p10, p80 = np.percentile(patch, (10, 80))
+    peak = float(patch.max())
+    if peak < p80 + SPOT_OVER_P80:
+        return patch
+    bright = (patch > 0.5 * (p80 + peak)).astype(np.uint8)
+    bright = cv2.dilate(bright, np.ones((3, 3), np.uint8))
+    out = patch.copy()
+    out[bright > 0] = p10
+    return out
+
+
+ARC_VISIBLE_SHARE = 0.5  # an arc with less of its middle inside the lid opening is hidden
+ARC_VISIBLE_DEG = 20.0
+
+
+def _arcs_in_opening(
+    eye: EyeState,
+    x0: int,
+    y0: int,
+    fs: float,
+    n: int,
+    cx: float,
+    cy: float,
+    rs: float,
+    ca: np.ndarray,
+    sa: np.ndarray,
+) -> np.ndarray:
+    """bool (2,): whether the right and the left lateral arc of the locator's circle (just outside it, where
+    the sclera should be) lie mostly inside the lid opening, in the resampled patch's pixels."""
+    if eye.upper_lid.size == 0 or eye.lower_lid.size == 0:
+        return np.ones(2, bool)
+    poly = (np.vstack([eye.upper_lid, eye.lower_lid[::-1]]) - (x0, y0) + 0.5) * fs - 0.5
+    mask = np.zeros((n, n), np.uint8)
+    cv2.fillPoly(mask, [np.round(poly * 16).astype(np.int32)], 1, lineType=cv2.LINE_8, shift=4)
+    px = np.round(cx + 1.1 * rs * ca).astype(int)
+    py = np.round(cy + 1.1 * rs * sa).astype(int)
+    ok = (px >= 0) & (py >= 0) & (px < n) & (py < n)
+    inside = np.zeros(px.shape, bool)
+    inside[ok] = mask[py[ok], px[ok]] > 0
+    # judged on the arcs' middle (within ARC_VISIBLE_DEG of horizontal): towards +-40 degrees the lids of an
+    # ordinary open eye already cover the limbus
+    middle = np.abs(sa) <= np.sin(np.radians(ARC_VISIBLE_DEG))
+    share = [inside[side][middle[side]].mean() for side in np.split(np.arange(px.size), 2)]
+    return np.asarray(share) >= ARC_VISIBLE_SHARE
 
 
 class IrisTracker:
@@ -472,8 +549,17 @@ class EyeFinder:
         if not found.face_found:
             return found
         eyes = {}
+        # for an eye with one lateral arc hidden: the larger of the two eyes' recent radii (both limbi are the
+        # same size, at distances within a few per cent; a fit squeezed by a lid corner only comes out small)
+        prior = max((float(np.median(h)) for h in self.radii.values() if h), default=None)
+        if prior is None:  # the take's first detection: a first fit of both eyes gives the radius
+            first = [fit_limbus(frame, e) for e in found.eyes.values()]
+            prior = max(
+                [f[2] for f in first if f is not None]
+                + [e.vertical_radius_px or 0.0 for e in found.eyes.values()]
+            )
         for name, eye in found.eyes.items():
-            fit = fit_limbus(frame, eye)
+            fit = fit_limbus(frame, eye, prior_radius_px=prior or None)
             if fit is not None:
                 self.stats.refined += 1
                 x, y, r_h = fit

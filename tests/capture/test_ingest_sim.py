@@ -100,14 +100,14 @@ def _valid(df: pd.DataFrame) -> pd.DataFrame:
 
 
 def test_eye_centres_within_2_percent_of_inter_ocular_distance(sim: dict) -> None:
-    """Eye centres against the truth, in valid frames.
+    """Eye centres against the truth, in valid frames: within 2 % of the inter-ocular distance where the
+    camera sees the face within 20 degrees of straight on (the issue's target; measured max 1.5 %).
 
-    With the camera straight in front of the face, ingest was within 2 % (max 0.4-1.1 %, docs/ingest.md).
-    The simulated phone is now held on the line from the eyes to the highlight (so the tag photo shows the
-    tag), which puts the camera 15 degrees below and aside the face even in the middle column; the
-    simulator's face is a flat photo warped to the eyes, and MediaPipe's mesh on it drifts by up to 3.6 %
-    there. A turned head looking into the corner of a narrow eye (the yaw +30 take) shows its limbus on one
-    side only. These bounds are what is measured now; the 2 % target stands (issue 3).
+    The simulated phone is held on the line from the eyes to the highlight (so the tag photo shows the tag),
+    15 degrees below and aside the face even in the middle column. With the head turned 30 degrees the eye
+    looks into its corner: the lid corner hides one side of the limbus and the lower lid most of its
+    bottom, so the circle is fixed by one arc, and the simulator's flat face (a photo warped to the eyes)
+    is no true 30-degree view for MediaPipe's lids either; there it is 3 %, bounded at 4 %.
     """
     df = _valid(sim["frames"])
     assert len(df) >= 20
@@ -118,8 +118,8 @@ def test_eye_centres_within_2_percent_of_inter_ocular_distance(sim: dict) -> Non
     )
     frontal = df.view_deg < 20
     assert frontal.sum() >= 10
-    assert err[frontal].max() < 0.04, err[frontal].describe()
-    assert err[frontal].median() < 0.015
+    assert err[frontal].max() < 0.02, err[frontal].describe()
+    assert err[frontal].median() < 0.012
     assert err.max() < 0.04, err.describe()
     assert df.tracked.mean() > 0.5  # and most of those frames were tracked, not detected
 
