@@ -47,6 +47,11 @@ class TrainConfig:
     weights_path: str | None = None  # optional local torchvision vgg16(_bn) state dict for the conv layers
     # data
     frame_stride: int = 1  # train on every n-th frame of each video (neighbouring frames are near copies)
+    # rows mixed at random before batching: the dataset stores a take's crops together, so without it a
+    # batch holds one or two regions and batch norm hides what tells them apart (0: off)
+    shuffle_buffer: int = 8192
+    # loss weights inverse to the training crops of each (region, pose) cell, as the evaluation weighs them
+    region_balance: bool = True
     num_workers: int = 2  # DataLoader workers
     # hardware: mixed precision and channels_last apply only on CUDA; CPU runs are float32 and bit-exact
     device: str = "auto"  # cpu | cuda | auto
@@ -79,6 +84,7 @@ class TrainConfig:
             ("hidden", self.hidden >= 1, "must be >= 1"),
             ("dropout", 0 <= self.dropout < 1, "must be within [0, 1)"),
             ("frame_stride", self.frame_stride >= 1, "must be >= 1"),
+            ("shuffle_buffer", self.shuffle_buffer >= 0, "must be >= 0"),
             ("num_workers", self.num_workers >= 0, "must be >= 0"),
             ("threads", self.threads >= 0, "must be >= 0"),
             ("device", self.device in ("cpu", "cuda", "auto"), "must be cpu, cuda or auto"),
@@ -157,7 +163,8 @@ PRESETS: dict[str, dict[str, Any]] = {
 }
 # `make demo`: the small network on every 3rd frame (30 fps takes: neighbours are near copies), one thread
 # (two torch threads were slower than one on a busy 2-core machine), so the demo's training takes minutes.
-PRESETS["demo"] = {**PRESETS["small"], "epochs": 5, "frame_stride": 3, "threads": 1}
+# 8 epochs: on the demo study the loss sits near the mean predictor's for 3-4 epochs before it falls.
+PRESETS["demo"] = {**PRESETS["small"], "epochs": 8, "frame_stride": 3, "threads": 1}
 
 
 def load_config(name_or_path: str | Path | None) -> TrainConfig:

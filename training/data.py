@@ -217,20 +217,81 @@ def _check_side(side: str) -> None:
         raise TrainingError(f"split side must be one of {SIDES}, found {side!r}")
 
 
+# What defines a cell of the paper's evaluation, Pred(i, j, p): a region at one pose, per field and run kind.
+CELL_COLUMNS = ("field", "kind", "region_row", "region_col", "yaw_deg", "pitch_deg")
+
+
+class RegionWeights:
+    """Per-crop loss weights inverse to the number of training crops of the crop's cell (region, pose).
+
+    The evaluation gives every region the same weight (LOffset averages regions, not crops), but valid crops
+    are not spread evenly: edge regions lose more to invalid frames and the pose region holds the pose run
+    too, so an unweighted loss spends most of its effort where crops are plentiful and pulls the scarce
+    regions towards the mean. Weights have mean 1 over the training rows the loader yields (after
+    ``frame_stride``), so the loss keeps its scale; they depend on the labels only, not on any draw.
+    """
+
+    def __init__(self, labels: pa.Table, frame_stride: int = 1):
+        missing = [c for c in (*CELL_COLUMNS, "frame_index") if c not in labels.column_names]
+        if missing:
+            raise TrainingError(f"region weights: label table lacks columns {missing}")
+        df = labels.select([*CELL_COLUMNS, "frame_index"]).to_pandas()
+        if frame_stride > 1:
+            df = df[df["frame_index"] % frame_stride == 0]
+        if df.empty:
+            raise TrainingError("region weights: no training rows")
+        counts = df.groupby(
+            [df[c] if c not in ("yaw_deg", "pitch_deg") else df[c].round(1) for c in CELL_COLUMNS]
+        ).size()
+        n, cells = int(counts.sum()), len(counts)
+        self.table: dict[tuple[Any, ...], float] = {
+            tuple(_cell_value(c, v) for c, v in zip(CELL_COLUMNS, key)): n / (cells * int(k))
+            for key, k in counts.items()
+        }
+
+    def of(self, row: dict[str, Any]) -> float:
+        """The weight of a row dict (1.0 for a cell the training side does not hold)."""
+        return self.table.get(tuple(_cell_value(c, row[c]) for c in CELL_COLUMNS), 1.0)
+
+
+def _cell_value(column: str, value: Any) -> Any:
+    if column in ("yaw_deg", "pitch_deg"):
+        return round(float(value), 1)
+    if column in ("region_row", "region_col"):
+        return int(value)
+    return str(value)
+
+
 class Prepare:
     """Row dict -> model inputs: resized normalised image, standardised highlight size and targets."""
 
-    def __init__(self, input_px: int, norm: Normalisation):
+    def __init__(self, input_px: int, norm: Normalisation, weights: RegionWeights | None = None):
         self.input_px = input_px
         self.norm = norm
+        self.weights = weights
 
-    def __call__(self, row: dict[str, Any]) -> dict[str, Any]:
+    def shrink(self, row: dict[str, Any]) -> dict[str, Any]:
+        """The row with its image decoded and, where larger than input_px, resized: what a shuffle buffer
+        holds (a 64 px uint8 crop is 12 KB; a 224 px model keeps the stored 128 px crop, 49 KB)."""
+        img = self._image(row)
+        if img.shape[0] > self.input_px or img.shape[1] > self.input_px:
+            img = self._resize(img)
+        return {**row, "image": img}
+
+    def _image(self, row: dict[str, Any]) -> np.ndarray:
         img = decode_image(row["image"]) if not isinstance(row["image"], np.ndarray) else row["image"]
         if img.ndim == 2:
             img = np.repeat(img[:, :, None], 3, axis=2)
+        return img
+
+    def _resize(self, img: np.ndarray) -> np.ndarray:
+        # INTER_AREA: a small bright spot keeps its energy when shrunk instead of flickering away.
+        return cv2.resize(img, (self.input_px, self.input_px), interpolation=cv2.INTER_AREA)
+
+    def __call__(self, row: dict[str, Any]) -> dict[str, Any]:
+        img = self._image(row)
         if img.shape[0] != self.input_px or img.shape[1] != self.input_px:
-            # INTER_AREA: a small bright spot keeps its energy when shrunk instead of flickering away.
-            img = cv2.resize(img, (self.input_px, self.input_px), interpolation=cv2.INTER_AREA)
+            img = self._resize(img)
         x = (img.astype(np.float32) / 255.0 - IMAGE_MEAN) / IMAGE_STD
         truth = np.array([num(row[c]) for c in TARGETS])
         aux = np.array([num(row[c]) for c in AUX])
@@ -242,24 +303,65 @@ class Prepare:
             "highlight": torch.from_numpy(aux),
             "spot": torch.from_numpy(spot_matrix({c: [row[c]] for c in SPOT})[0]),
         }
+        if self.weights is not None:
+            out["weight"] = torch.tensor(self.weights.of(row), dtype=torch.float32)
         for k in KEYS:
             out[k] = row[k]
         return out
 
 
 class _Prepared(IterableDataset):
-    """Applies :class:`Prepare` inside the workers and keeps every ``frame_stride``-th frame."""
+    """Keeps every ``frame_stride``-th frame, mixes rows in a seeded shuffle buffer, applies :class:`Prepare`
+    (inside the DataLoader workers).
 
-    def __init__(self, inner: IterableDataset, prepare: Prepare, frame_stride: int):
+    Why the buffer: a ciskit dataset stores a take's crops together and its row groups hold a few takes of
+    neighbouring regions, so ``CropStream`` (which shuffles row groups, then rows within one) hands out
+    batches of one or two grid regions. Batch norm then normalises away exactly what tells the regions
+    apart and the network collapses to the mean predictor (it did: ``make demo``'s VGG16 equalled the mean
+    to the millimetre). ``buffer`` rows from several row groups are drawn at random, as in tf.data's
+    ``shuffle(buffer_size)``; the draw depends only on (seed, epoch, worker), so a resumed run sees the
+    same batches.
+    """
+
+    def __init__(
+        self,
+        inner: IterableDataset,
+        prepare: Prepare,
+        frame_stride: int,
+        *,
+        buffer: int = 0,
+        seed: Sequence[int] = (0,),
+    ):
         self.inner = inner
         self.prepare = prepare
         self.frame_stride = frame_stride
+        self.buffer = buffer
+        self.seed = list(seed)
 
-    def __iter__(self) -> Iterator[dict[str, Any]]:
+    def _rows(self) -> Iterator[dict[str, Any]]:
         for row in self.inner:
             if self.frame_stride > 1 and int(row["frame_index"]) % self.frame_stride:
                 continue
-            yield self.prepare(row)
+            yield row
+
+    def __iter__(self) -> Iterator[dict[str, Any]]:
+        if self.buffer <= 1:
+            for row in self._rows():
+                yield self.prepare(row)
+            return
+        info = get_worker_info()
+        rng = np.random.default_rng([*self.seed, info.id if info is not None else 0, 11])
+        held: list[dict[str, Any]] = []
+        for row in self._rows():
+            row = self.prepare.shrink(row)
+            if len(held) < self.buffer:
+                held.append(row)
+                continue
+            j = int(rng.integers(len(held)))
+            out, held[j] = held[j], row
+            yield self.prepare(out)
+        for j in rng.permutation(len(held)):
+            yield self.prepare(held[j])
 
 
 def make_loader(
@@ -272,14 +374,19 @@ def make_loader(
     epoch: int = 0,
     frame_stride: int = 1,
     pin_memory: bool = False,
+    weights: RegionWeights | None = None,
 ) -> DataLoader:
     """Batches of dicts: image (N, 3, P, P), aux (N, 2), target (N, 5), truth (N, 5), highlight (N, 2) in
-    metres, spot (N, 5), and the key columns as lists.
+    metres, spot (N, 5), weight (N,) where ``weights`` is given, and the key columns as lists.
 
-    The shuffle order depends only on (seed, epoch), so a resumed run sees the same batches.
+    The shuffle order (the source's, then ``config.shuffle_buffer``'s) depends only on (seed, epoch), so a
+    resumed run sees the same batches.
     """
     rows = source.stream(side, shuffle=shuffle, seed=config.seed, epoch=epoch)
-    stream = _Prepared(rows, Prepare(config.input_px, norm), frame_stride)
+    buffer = config.shuffle_buffer if shuffle else 0
+    stream = _Prepared(
+        rows, Prepare(config.input_px, norm, weights), frame_stride, buffer=buffer, seed=(config.seed, epoch)
+    )
     return DataLoader(
         stream,
         batch_size=config.batch_size,

@@ -28,7 +28,15 @@ from training.baselines import baselines_from_dict, baselines_to_dict, fit_basel
 from training.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state
 from training.columns import AUX, SPOT, TARGETS
 from training.config import TrainConfig, save_config
-from training.data import KEYS, CropSource, DatasetSource, Normalisation, count_rows, make_loader
+from training.data import (
+    KEYS,
+    CropSource,
+    DatasetSource,
+    Normalisation,
+    RegionWeights,
+    count_rows,
+    make_loader,
+)
 from training.errors import TrainingError
 from training.model import build_model, count_parameters
 
@@ -38,7 +46,7 @@ log = logging.getLogger(__name__)
 RESUMABLE = {"epochs", "device", "num_workers", "threads", "progress", "dataset"}
 CHECKPOINT = Path("checkpoints") / "last.pt"
 # What the target statistics, the baselines and the progress count need of the training labels.
-FIT_COLUMNS = ("frame_index", *TARGETS, *AUX, *SPOT)
+FIT_COLUMNS = ("frame_index", "field", "kind", "region_row", "region_col", *TARGETS, *AUX, *SPOT)
 
 
 def set_seeds(seed: int) -> None:
@@ -100,6 +108,17 @@ def make_criterion(config: TrainConfig) -> nn.Module:
     return nn.SmoothL1Loss() if config.loss == "smooth_l1" else nn.MSELoss()
 
 
+def sample_losses(criterion: nn.Module, out: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """(N,) per-crop loss, averaged over the targets, with ``criterion``'s settings."""
+    if isinstance(criterion, nn.SmoothL1Loss):
+        el = nn.functional.smooth_l1_loss(out, target, reduction="none", beta=criterion.beta)
+    elif isinstance(criterion, nn.MSELoss):
+        el = nn.functional.mse_loss(out, target, reduction="none")
+    else:
+        raise TrainingError(f"no per-crop form of {type(criterion).__name__}")
+    return el.mean(dim=1)
+
+
 def make_optimizer(config: TrainConfig, model: nn.Module) -> torch.optim.Optimizer:
     if config.optimizer == "sgd":
         return torch.optim.SGD(
@@ -150,7 +169,12 @@ def train_one_epoch(
         target = batch["target"].to(device, non_blocking=True)
         with precision.autocast(device):
             out = model(image, aux)
-        loss = criterion(out.float(), target)
+        if "weight" in batch:
+            # region-balanced: weights have mean 1 over the epoch, so this is the balanced loss's estimate
+            weight = batch["weight"].to(device, non_blocking=True)
+            loss = (sample_losses(criterion, out.float(), target) * weight).mean()
+        else:
+            loss = criterion(out.float(), target)
         if not torch.isfinite(loss):
             raise TrainingError(f"loss became {loss.item()} at epoch {epoch + 1}, batch {i + 1}: lower lr")
         optimizer.zero_grad(set_to_none=True)
@@ -322,6 +346,7 @@ def main(
         train_labels.num_rows,
     )
     n_train = count_rows(train_labels, config.frame_stride)
+    weights = RegionWeights(train_labels, config.frame_stride) if config.region_balance else None
     total_batches = -(-n_train // config.batch_size)
     for epoch in range(start, config.epochs):
         loader = make_loader(
@@ -333,6 +358,7 @@ def main(
             epoch=epoch,
             frame_stride=config.frame_stride,
             pin_memory=device.type == "cuda",
+            weights=weights,
         )
         stats = train_one_epoch(
             model,
