@@ -39,6 +39,7 @@ log = logging.getLogger(__name__)
 DETECT_SIDE_PX = 960  # long side of the copy the locator sees
 TRACK_RADIUS_PX = 8.0  # the tracker works at the pyramid level where the iris radius is about this
 TRACK_MIN_SCORE = 0.80  # a weaker normalised correlation means the eye changed (blink, blur): re-detect
+WEAK_REDETECT_GAP = 3  # frames: a weak match re-detects at most this often
 TRACK_TOLERANCE_RADII = 0.15  # tracking drift, in iris radii, above which detections come more often
 RADIUS_MEDIAN_OF = 5  # the crop radius is the median of an eye's last few detections
 
@@ -220,18 +221,29 @@ def _eye_from_landmarks(eye: str, pts: np.ndarray, blink: float | None) -> EyeSt
 
 
 def small_copy(frame: DecodedFrame, side_px: int = DETECT_SIDE_PX) -> np.ndarray:
-    """An RGB copy, long side ``side_px`` at most, in display orientation (swscale: area, own matrix)."""
-    sw, sh = frame.frame.width, frame.frame.height
+    """An RGB copy, long side ``side_px`` at most, in display orientation, for the face locator.
+
+    Point-sampled from the planes (nearest neighbour) and converted with OpenCV's BT.601 matrix: 0.7 ms at
+    4K where swscale's area filter took 3-5 ms, once per detection. The locator needs a face, not faithful
+    colour or fine detail; every position it gives is refined on the full-resolution planes.
+    """
+    y, u, v = frame.planes
+    sh, sw = y.shape
     s = min(1.0, side_px / max(sw, sh))
-    w, h = max(2, round(sw * s)), max(2, round(sh * s))
-    rgb = frame.frame.reformat(
-        width=w, height=h, format="rgb24", interpolation="AREA", threads=1
-    ).to_ndarray()
+    w, h = max(2, round(sw * s / 2) * 2), max(2, round(sh * s / 2) * 2)
+    nearest = cv2.INTER_NEAREST
+    planes = [cv2.resize(y, (w, h), interpolation=nearest)]
+    planes += [cv2.resize(c, (w // 2, h // 2), interpolation=nearest) for c in (u, v)]
+    if frame.bit_depth > 8:
+        planes = [(p >> (frame.bit_depth - 8)).astype(np.uint8) for p in planes]
+    i420 = np.concatenate([p.reshape(-1) for p in planes]).reshape(h * 3 // 2, w)
+    rgb = cv2.cvtColor(i420, cv2.COLOR_YUV2RGB_I420)
     return np.ascontiguousarray(frame.orientation.rotate(rgb))
 
 
 REFINE_MIN_RADIUS_PX = 8.0  # below this the limbus is too few pixels to fit; keep the locator's estimate
-REFINE_MIN_STEP = 0.03  # the limbus must be at least this luma step (of full scale) to be trusted
+REFINE_MIN_STEP = 0.06  # the limbus step must be at least this share of the patch's contrast (p90 - p10):
+# clean limbi measured 0.08-0.28, blurred or closed eyes 0.03-0.065 (simulated 1080p and 4K takes)
 REFINE_TARGET_RADIUS_PX = 10.0
 REFINE_SEARCH_RADII = 0.35
 REFINE_RADII = (0.85, 1.25)  # radii searched, as shares of the locator's radius (it errs by about 15 %)
@@ -338,7 +350,8 @@ def fit_limbus_once(
         step[:, k_r] = steps[:, k_r, int(visible.argmax())]
     score = step.max(axis=1)
     k = int(score.argmax())
-    if score[k] < REFINE_MIN_STEP:
+    lo, hi = np.percentile(sp, (10, 90))
+    if score[k] < REFINE_MIN_STEP * max(float(hi - lo), 1e-6):
         return None
     grid = score.reshape(len(offs), len(offs))
     iy, ix = divmod(k, len(offs))
@@ -480,6 +493,20 @@ def _parabola(res: np.ndarray, px: int, py: int, axis: int) -> float:
     return float(np.clip(0.5 * (a - c) / denom, -0.5, 0.5)) if denom < 0 else 0.0
 
 
+def _keep_tracked_where_unrefined(predicted: FrameEyes, found: FrameEyes) -> FrameEyes:
+    """``found`` with the tracker's centre for each eye whose limbus fit failed (a blurred or half-closed
+    eye): the tracker follows a template cut at a fitted centre, while the locator's own iris is off by up
+    to half a radius; the detection still gives that eye's lids, openness and blink score."""
+    eyes = {}
+    for name, eye in found.eyes.items():
+        p = predicted.eyes.get(name)
+        if eye.refined or p is None:
+            eyes[name] = eye
+            continue
+        eyes[name] = replace(eye, x_px=p.x_px, y_px=p.y_px)
+    return replace(found, eyes=eyes)
+
+
 @dataclass
 class FinderStats:
     """How the finder spent its frames, for logs and the benchmark."""
@@ -521,7 +548,10 @@ class EyeFinder:
         weak = predicted is None or any(
             e.track_score is None or e.track_score < TRACK_MIN_SCORE for e in predicted.eyes.values()
         )
-        if not due and not weak and predicted is not None:
+        # a weak match right after a detection is the same blink or blur that the detection just saw: keep
+        # tracking through it rather than detecting on every frame of it
+        soon = predicted is not None and self.since + 1 < WEAK_REDETECT_GAP
+        if not due and predicted is not None and (not weak or soon):
             self.since += 1
             self.stats.tracked += 1
             self.state = predicted
@@ -532,6 +562,7 @@ class EyeFinder:
         self.stats.detections += 1
         self.since = 0
         if found.face_found and predicted is not None and not weak:
+            found = _keep_tracked_where_unrefined(predicted, found)
             self._check_drift(predicted, found)
         elif not found.face_found:
             self.interval = max(1, self.every_n // 6)  # look again soon, but not on every faceless frame
@@ -568,9 +599,14 @@ class EyeFinder:
             hist = self.radii[name]
             hist.append(eye.radius_px)
             del hist[:-RADIUS_MEDIAN_OF]
-            radius = float(np.median(hist))
-            openness = eye.openness * eye.radius_px / radius if radius > 0 else eye.openness
-            eyes[name] = replace(eye, radius_px=radius, openness=openness)
+            eyes[name] = eye
+        # Both limbi are the same size and, at a selfie's distance, within a few per cent of one another's
+        # distance from the camera, while a lid squeezes a fit only smaller: each crop takes the larger of the
+        # two eyes' running medians (measured: per-eye radii 0.77-1.07 of the truth; shared 0.9-1.07).
+        shared = max(float(np.median(self.radii[name])) for name in eyes)
+        for name, eye in eyes.items():
+            openness = eye.openness * eye.radius_px / shared if shared > 0 else eye.openness
+            eyes[name] = replace(eye, radius_px=shared, openness=openness)
         return replace(found, eyes=eyes)
 
     def _track(self, frame: DecodedFrame) -> FrameEyes | None:

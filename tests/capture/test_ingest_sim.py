@@ -127,15 +127,18 @@ def test_eye_centres_within_2_percent_of_inter_ocular_distance(sim: dict) -> Non
 def test_crop_scale_is_the_truths(sim: dict) -> None:
     """Crops are normalised by the limbus radius: ours follows the truth's wherever the eye is.
 
-    Seen from 15-30 degrees (see above) the limbus is an ellipse and the fitted radius is 0.8-1.11 of the
-    truth's (0.95-1.05 from the front); the bound is what is measured now."""
+    Within 20 degrees of straight on the radius is 0.96-1.08 of the truth's. With the head turned 30 degrees
+    the eye in its corner shows one side of its limbus (see above) and the radius is 0.79-0.96 of the
+    truth's; these bounds are what is measured now."""
     df = _valid(sim["frames"])
     ratio = df.iris_radius_px / df.iris_radius_px_truth
+    frontal = df.view_deg < 20
+    assert ratio[frontal].between(0.92, 1.12).all(), ratio[frontal].describe()
     assert ratio.between(0.75, 1.2).all(), ratio.describe()
     assert ratio.std() < 0.1
     # the truth's own px/mm inside our crops: constant, whatever the eye's size in the frame
     px_per_mm = df.iris_radius_px_truth / 5.5 * df.crop_px / (2.6 * df.iris_radius_px)
-    assert (px_per_mm / df.crop_px_per_mm).between(0.75, 1.25).all()
+    assert (px_per_mm / df.crop_px_per_mm).between(1 / 1.2, 1 / 0.75).all()
 
 
 def test_phone_pose_within_half_a_degree_and_a_centimetre(sim: dict) -> None:
