@@ -80,6 +80,8 @@ def main() -> int:
 
     if args.dataset:
         sources = [DatasetSource(d, args.split) for d in args.dataset]
+        for d, src in zip(args.dataset, sources):
+            src.name = str(d)  # the folder, not just its last part: studies are often all called "dataset"
     else:
         sources = [
             TableSource(*make_crop_table(subjects=args.subjects, frames=args.frames, px=64), name="synthetic")

@@ -163,8 +163,9 @@ PRESETS: dict[str, dict[str, Any]] = {
 }
 # `make demo`: the small network on every 3rd frame (30 fps takes: neighbours are near copies), one thread
 # (two torch threads were slower than one on a busy 2-core machine), so the demo's training takes minutes.
-# 8 epochs: on the demo study the loss sits near the mean predictor's for 3-4 epochs before it falls.
-PRESETS["demo"] = {**PRESETS["small"], "epochs": 8, "frame_stride": 3, "threads": 1}
+# 8 epochs at lr 5e-4: on the demo study the loss sits near the mean predictor's for 2-4 epochs before it
+# falls; 1e-3 learnt the lateral position less well (LOffset flat on one of two studies), 3e-3 not at all.
+PRESETS["demo"] = {**PRESETS["small"], "epochs": 8, "lr": 5e-4, "frame_stride": 3, "threads": 1}
 
 
 def load_config(name_or_path: str | Path | None) -> TrainConfig:
