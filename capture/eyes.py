@@ -246,6 +246,8 @@ REFINE_MIN_STEP = 0.06  # the limbus step must be at least this share of the pat
 # clean limbi measured 0.08-0.28, blurred or closed eyes 0.03-0.065 (simulated 1080p and 4K takes)
 REFINE_TARGET_RADIUS_PX = 10.0
 REFINE_SEARCH_RADII = 0.35
+TRACKED_FIT_RADII = 0.2  # search window of the fit on tracked frames, in iris radii
+TRACKED_FIT_RADIUS_RANGE = (0.93, 1.08)  # radii sampled there (the take's radius is known)
 REFINE_RADII = (0.85, 1.25)  # radii searched, as shares of the locator's radius (it errs by about 15 %)
 _REFINE_ANGLES = np.radians(np.r_[np.linspace(-40, 40, 17), np.linspace(140, 220, 17)])
 
@@ -290,7 +292,12 @@ def fit_limbus(
 
 
 def fit_limbus_once(
-    frame: DecodedFrame, eye: EyeState, prior_radius_px: float | None = None
+    frame: DecodedFrame,
+    eye: EyeState,
+    prior_radius_px: float | None = None,
+    *,
+    search_radii: float = REFINE_SEARCH_RADII,
+    radius_range: tuple[float, float] = REFINE_RADII,
 ) -> tuple[float, float, float, bool] | None:
     """(x, y, horizontal radius, inside) of the best limbus circle near ``eye``, in display pixels; None
     when no circle has a trustworthy edge. ``inside``: the best centre is not on the search window's border.
@@ -319,8 +326,8 @@ def fit_limbus_once(
     fs = n / patch.shape[0]
     cx0, cy0 = (eye.x_px - x0 + 0.5) * fs - 0.5, (eye.y_px - y0 + 0.5) * fs - 0.5
     rs = r * fs
-    offs = np.arange(-REFINE_SEARCH_RADII * rs, REFINE_SEARCH_RADII * rs + 1e-6, 0.5)
-    radii = np.arange(REFINE_RADII[0] * rs, REFINE_RADII[1] * rs, 0.5)
+    offs = np.arange(-search_radii * rs, search_radii * rs + 1e-6, 0.5)
+    radii = np.arange(radius_range[0] * rs, radius_range[1] * rs, 0.5)
     ca, sa = np.cos(_REFINE_ANGLES), np.sin(_REFINE_ANGLES)
     gx, gy = np.meshgrid(offs + cx0, offs + cy0)
     cx, cy = gx.reshape(-1, 1, 1), gy.reshape(-1, 1, 1)
@@ -335,9 +342,23 @@ def fit_limbus_once(
         borderMode=cv2.BORDER_REPLICATE,
     )
     half_na = na // 2  # angles: the right arc first, then the left one
-    arcs = vals.reshape(nc, nr, 2, half_na).mean(axis=3)  # (centres, radii, side)
-    steps = arcs[:, 2:] - arcs[:, :-2]  # radial derivative at radii[1:-1], per side
-    visible = _arcs_in_opening(eye, x0, y0, fs, n, cx0, cy0, rs, ca, sa)
+    # radial derivative at radii[1:-1] per angle, counted only where both of its samples lie inside the lid
+    # opening: where a lid covers the limbus the step is lid against sclera or skin, and a circle would
+    # otherwise slide away from the lid to keep its arc off it (a fifth of a radius on 4K takes)
+    vals = vals.reshape(nc, nr, na)
+    d = (vals[:, 2:] - vals[:, :-2]).reshape(nc, nr - 2, 2, half_na)
+    opening = _opening_mask(eye, x0, y0, fs, n)
+    if opening is None or r < LID_WEIGHT_MIN_RADIUS_PX:
+        steps = d.mean(axis=3)
+    else:
+        m = cv2.remap(
+            opening, mapx.reshape(nc * nr, na), mapy.reshape(nc * nr, na), cv2.INTER_NEAREST
+        ).reshape(nc, nr, na)
+        v = (m[:, 2:] & m[:, :-2]).reshape(nc, nr - 2, 2, half_na).astype(np.float32)
+        share = v.mean(axis=3)
+        steps = (d * v).sum(axis=3) / np.maximum(v.sum(axis=3), 1.0)
+        steps[share < OPEN_ARC_MIN_SHARE] = -1.0  # an arc almost all under the lids supports nothing
+    visible = _arcs_in_opening(eye, x0, y0, fs, n, cx0, cy0, rs, ca, sa, opening)
     if not visible.any():
         return None
     if visible.all():
@@ -387,6 +408,26 @@ def _paint_out_reflection(patch: np.ndarray) -> np.ndarray:
 
 ARC_VISIBLE_SHARE = 0.5  # an arc with less of its middle inside the lid opening is hidden
 ARC_VISIBLE_DEG = 20.0
+OPEN_ARC_MIN_SHARE = 0.3  # a candidate arc with less of it inside the lid opening does not count
+# Arcs are weighed by the lid opening only for irises at least this big (full-resolution pixels): measured on
+# simulated takes, it took the median eye-centre error of 4K takes (radius ~37 px) from 1.4 % to 0.5 % of
+# the inter-ocular distance, but made 1080p ones (radius ~10 px) worse, 0.9 % to 1.2 % (p95 2 % to 4.5 %):
+# there MediaPipe's lid polylines, from a half-size copy, are off by as much as the limbus is wide.
+LID_WEIGHT_MIN_RADIUS_PX = 20.0
+
+
+def _opening_mask(eye: EyeState, x0: int, y0: int, fs: float, n: int) -> np.ndarray | None:
+    """uint8 (n, n): the lid opening in the resampled patch's pixels, one pixel in from the lid margins
+    (the margin's own dark line is lid); None without lids."""
+    if eye.upper_lid.size == 0 or eye.lower_lid.size == 0:
+        return None
+    poly = (np.vstack([eye.upper_lid, eye.lower_lid[::-1]]) - (x0, y0) + 0.5) * fs - 0.5
+    mask = np.zeros((n, n), np.uint8)
+    cv2.fillPoly(mask, [np.round(poly * 16).astype(np.int32)], 1, lineType=cv2.LINE_8, shift=4)
+    return cv2.erode(mask, _CROSS3)
+
+
+_CROSS3 = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
 
 
 def _arcs_in_opening(
@@ -400,14 +441,12 @@ def _arcs_in_opening(
     rs: float,
     ca: np.ndarray,
     sa: np.ndarray,
+    mask: np.ndarray | None,
 ) -> np.ndarray:
     """bool (2,): whether the right and the left lateral arc of the locator's circle (just outside it, where
-    the sclera should be) lie mostly inside the lid opening, in the resampled patch's pixels."""
-    if eye.upper_lid.size == 0 or eye.lower_lid.size == 0:
+    the sclera should be) lie mostly inside the lid opening ``mask``, in the resampled patch's pixels."""
+    if mask is None:
         return np.ones(2, bool)
-    poly = (np.vstack([eye.upper_lid, eye.lower_lid[::-1]]) - (x0, y0) + 0.5) * fs - 0.5
-    mask = np.zeros((n, n), np.uint8)
-    cv2.fillPoly(mask, [np.round(poly * 16).astype(np.int32)], 1, lineType=cv2.LINE_8, shift=4)
     px = np.round(cx + 1.1 * rs * ca).astype(int)
     py = np.round(cy + 1.1 * rs * sa).astype(int)
     ok = (px >= 0) & (py >= 0) & (px < n) & (py < n)
@@ -519,6 +558,7 @@ class FinderStats:
     drift_failures: int = 0
     max_drift_radii: float = 0.0
     refined: int = 0
+    refined_tracked: int = 0
 
 
 class EyeFinder:
@@ -567,7 +607,18 @@ class EyeFinder:
         elif not found.face_found:
             self.interval = max(1, self.every_n // 6)  # look again soon, but not on every faceless frame
         self.state = found
-        self.trackers = self._start_trackers(frame, found) if found.face_found else {}
+        if not found.face_found:
+            self.trackers = {}
+        else:
+            # an eye whose fit failed (blurred, half closed) keeps its old template: one cut from a blurred
+            # frame matches the sharp frames after it badly (tracking went 0.8 radii off on a 4K take)
+            fresh = self._start_trackers(frame, found)
+            kept = {
+                name: self.trackers[name]
+                for name, eye in found.eyes.items()
+                if not eye.refined and name in self.trackers and predicted is not None and not weak
+            }
+            self.trackers = fresh | kept
         return found
 
     def _refine(self, frame: DecodedFrame, found: FrameEyes) -> FrameEyes:
@@ -619,8 +670,23 @@ class EyeFinder:
             if hit is None:
                 return None
             xd, yd = orient.to_display(hit[0], hit[1])
-            eyes[name] = eye.moved(xd - eye.x_px, yd - eye.y_px, hit[2])
+            moved = eye.moved(xd - eye.x_px, yd - eye.y_px, hit[2])
+            eyes[name] = self._refine_tracked(frame, moved)
         return FrameEyes(True, self.state.face_score, False, eyes)
+
+    def _refine_tracked(self, frame: DecodedFrame, eye: EyeState) -> EyeState:
+        """The tracked eye re-centred on its limbus by a small fit (a window of TRACKED_FIT_RADII, the
+        take's radius): the template follows the eye's surroundings, lids and skin included, while the iris
+        turns within them, by up to half a radius between two detections of a 4K take."""
+        if eye.radius_px < REFINE_MIN_RADIUS_PX:
+            return eye
+        fit = fit_limbus_once(
+            frame, eye, eye.radius_px, search_radii=TRACKED_FIT_RADII, radius_range=TRACKED_FIT_RADIUS_RANGE
+        )
+        if fit is None or not fit[3]:
+            return eye
+        self.stats.refined_tracked += 1
+        return replace(eye, x_px=fit[0], y_px=fit[1])
 
     def _check_drift(self, predicted: FrameEyes, found: FrameEyes) -> None:
         drift = max(
