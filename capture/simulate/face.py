@@ -399,7 +399,9 @@ def composite_eye(
 # --- Injected invalid frames -------------------------------------------------------------------------
 
 EVENT_KINDS = ("motion_blur", "blink", "occlusion")
-OCCLUDERS = ("lid", "lashes", "hair")
+# lid: the upper lid lowered over part of the spot; lashes: strands hanging from it; hair: one strand;
+# lock: a lock of hair (or a finger) wide enough to hide the whole spot, so the spot is missing, not cut.
+OCCLUDERS = ("lid", "lashes", "hair", "lock")
 
 
 @dataclass(frozen=True)
@@ -433,7 +435,9 @@ class InjectedEvent:
     end_frame: int
     eye: str | None = None  # occlusion: which eye; None: both
     occluder: str | None = None  # occlusion: lid | lashes | hair
-    strength: float = 0.0  # motion blur: peak length in px; occlusion: target share of the spot hidden
+    strength: float = (
+        0.0  # motion blur: peak length in px; occlusion: target share of the spot hidden (lock: 1)
+    )
     angle_deg: float = 0.0  # motion blur direction, or the stroke direction of an occlusion
 
     def covers(self, frame: int) -> bool:
@@ -458,6 +462,8 @@ class InjectedEvent:
             out |= {"eye": self.eye, "occluder": self.occluder, "target_fraction": self.strength}
         return out
 
+
+LOCK_WIDTH = 3.2  # spot radii: a 2:1 rectangular spot reaches 1.4 radii from its centre
 
 _DURATION_S = {"motion_blur": (0.07, 0.25), "blink": (0.25, 0.4), "occlusion": (0.3, 1.0)}
 
@@ -497,13 +503,16 @@ def plan_events(
         elif kind == "blink":
             ev = InjectedEvent(kind, start, end)
         else:
+            eye = EYES[int(rng.integers(2))]
+            occluder = OCCLUDERS[int(rng.integers(len(OCCLUDERS)))]
+            target = float(rng.uniform(0.3, 0.9))
             ev = InjectedEvent(
                 kind,
                 start,
                 end,
-                eye=EYES[int(rng.integers(2))],
-                occluder=OCCLUDERS[int(rng.integers(len(OCCLUDERS)))],
-                strength=float(rng.uniform(0.3, 0.9)),
+                eye=eye,
+                occluder=occluder,
+                strength=1.0 if occluder == "lock" else target,
                 angle_deg=float(rng.uniform(-35, 35)),
             )
         events.append(ev)
@@ -532,22 +541,24 @@ def stroke_mask(
     rng: np.random.Generator,
     upper_lid_px: np.ndarray,
 ) -> np.ndarray:
-    """Dark strokes over the spot, in eye-box coordinates: one hair strand, or lashes hanging from the lid.
+    """Dark strokes over the spot, in eye-box coordinates: one hair strand, a lock of hair over the whole
+    spot, or lashes hanging from the lid.
 
-    Widths scale with the spot so that about ``target`` of it is hidden; the truth is measured afterwards.
+    Widths scale with the spot so that about ``target`` of it is hidden (a lock: all of it, LOCK_WIDTH
+    spot radii wide, enough for a 2:1 rectangle at any angle); the truth is measured afterwards.
     """
     w, h = box_size
     ss = 4
     big = np.zeros((h * ss, w * ss), np.uint8)
     r = max(spot_radius_px, 1.0)
     a = math.radians(angle_deg)
-    if occluder == "hair":
+    if occluder in ("hair", "lock"):
         d = np.array([math.cos(a), math.sin(a)])
         n = np.array([-d[1], d[0]])
         ts = np.linspace(-3 * r - 0.3 * w, 3 * r + 0.3 * w, 24)
         bend = rng.uniform(-0.3, 0.3) * r
         pts = centre_px + ts[:, None] * d + (bend * (ts / ts.max()) ** 2)[:, None] * n
-        widths = [max(1.0, 2 * r * target)]
+        widths = [max(1.0, LOCK_WIDTH * r if occluder == "lock" else 2 * r * target)]
         lines = [pts]
     else:  # lashes: a few strands from the upper lid margin, down across the spot
         k = int(rng.integers(3, 7))

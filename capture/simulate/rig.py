@@ -66,7 +66,7 @@ TRUTH_COLUMNS = {
     "blink": "inside an injected blink",
     "motion_blur": "inside an injected motion blur",
     "blur_length_px": "length of the linear motion-blur kernel, 0 without",
-    "occluded": "inside an injected occlusion (lid, lashes or hair) of this eye",
+    "occluded": "inside an injected occlusion (lid, lashes, hair or a lock of hair) of this eye",
     "occluded_fraction": "share of the spot hidden in the frame, by lids, lashes and strokes (0 without spot)",
     "spot_area_mm2": "whole reflected spot at the limbus plane (tracer)",
     "spot_area_px": "visible spot in frame pixels (after lids and occluders)",

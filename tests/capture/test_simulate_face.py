@@ -18,6 +18,7 @@ from capture.simulate.face import (
     load_face_image,
     locate_face,
     plan_events,
+    stroke_mask,
 )
 from capture.simulate.video import motion_blur_kernel
 
@@ -128,10 +129,28 @@ def test_events_do_not_overlap_and_follow_their_rates():
     for kind, rate in (("motion_blur", 0.2), ("blink", 0.3), ("occlusion", 0.1)):
         assert 0.8 < counts[kind] / (rate * 1200) < 1.2, (kind, counts[kind])
     occl = [e for e in events if e.kind == "occlusion"]
-    assert {e.occluder for e in occl} == {"lid", "lashes", "hair"} and {e.eye for e in occl} == {
+    assert {e.occluder for e in occl} == {"lid", "lashes", "hair", "lock"} and {e.eye for e in occl} == {
         "left",
         "right",
     }
+    # a lock of hair hides the whole spot (spot missing); the others a share of it (spot occluded)
+    assert all(e.strength == 1.0 for e in occl if e.occluder == "lock")
+    assert all(0.3 <= e.strength <= 0.9 for e in occl if e.occluder != "lock")
     assert plan_events(EventRates(0, 0, 0), times, 200.0, np.random.default_rng(0)) == []
     with pytest.raises(ValueError, match="blink_per_s"):
         EventRates(blink_per_s=-1)
+
+
+@pytest.mark.parametrize("angle", [-35.0, 0.0, 20.0, 35.0])
+def test_a_lock_of_hair_hides_the_whole_spot_and_a_strand_only_part(angle):
+    """A 2:1 rectangular spot (the window's reflection) 24 x 12 px in a 120 x 80 eye box."""
+    spot = np.zeros((80, 120), np.float32)
+    spot[34:46, 48:72] = 1.0
+    centre = np.array([59.5, 39.5])
+    radius = float(np.sqrt(spot.sum() / np.pi))
+    lid = np.array([[0.0, 10.0], [119.0, 10.0]])
+    rng = np.random.default_rng(5)
+    lock = stroke_mask((120, 80), centre, radius, "lock", 1.0, angle, rng, lid)
+    assert (spot * lock).sum() / spot.sum() > 0.99
+    strand = stroke_mask((120, 80), centre, radius, "hair", 0.4, angle, rng, lid)
+    assert 0.15 < (spot * strand).sum() / spot.sum() < 0.75
