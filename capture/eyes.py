@@ -235,7 +235,7 @@ def small_copy(frame: DecodedFrame, side_px: int = DETECT_SIDE_PX) -> np.ndarray
     planes = [cv2.resize(y, (w, h), interpolation=nearest)]
     planes += [cv2.resize(c, (w // 2, h // 2), interpolation=nearest) for c in (u, v)]
     if frame.bit_depth > 8:
-        planes = [(p >> (frame.bit_depth - 8)).astype(np.uint8) for p in planes]
+        planes = [np.right_shift(p, frame.bit_depth - 8).astype(np.uint8) for p in planes]
     i420 = np.concatenate([p.reshape(-1) for p in planes]).reshape(h * 3 // 2, w)
     rgb = cv2.cvtColor(i420, cv2.COLOR_YUV2RGB_I420)
     return np.ascontiguousarray(frame.orientation.rotate(rgb))
@@ -354,7 +354,7 @@ def fit_limbus_once(
         m = cv2.remap(
             opening, mapx.reshape(nc * nr, na), mapy.reshape(nc * nr, na), cv2.INTER_NEAREST
         ).reshape(nc, nr, na)
-        v = (m[:, 2:] & m[:, :-2]).reshape(nc, nr - 2, 2, half_na).astype(np.float32)
+        v = np.minimum(m[:, 2:], m[:, :-2]).reshape(nc, nr - 2, 2, half_na).astype(np.float32)
         share = v.mean(axis=3)
         steps = (d * v).sum(axis=3) / np.maximum(v.sum(axis=3), 1.0)
         steps[share < OPEN_ARC_MIN_SHARE] = -1.0  # an arc almost all under the lids supports nothing
