@@ -90,6 +90,11 @@ def write_work_dir(work: Path, takes: int, frames: int, jpeg_kb: float, seed: in
             "spot_area_px": pa.array(rng.uniform(0, 400, n), pa.float32()),
             "spot_under_lid": pa.array(rng.uniform(0, 0.4, n), pa.float32()),
             "spot_edge_cut": pa.array(rng.uniform(0, 0.4, n), pa.float32()),
+            "spot_hidden": pa.array(rng.uniform(0, 0.8, n), pa.float32()),
+            # four directional steepnesses per crop: labelling compares them with the take's medians
+            "edge_steepness": pa.FixedSizeListArray.from_arrays(
+                pa.array(rng.uniform(1, 6, 4 * n), pa.float32()), 4
+            ),
         }
         arrays = [cols[f.name] if f.name in cols else pa.nulls(n, f.type) for f in CROP_SCHEMA]
         (work / "ingest" / "crops" / sess).mkdir(parents=True, exist_ok=True)

@@ -16,7 +16,8 @@ the bands are printed with the table:
   under OCC_NEG; only on clearly open eyes (a closed eye is eye_closed's).
 * spot_missing: positive when at least MISSING_OCC of the spot is hidden, or the whole spot is smaller than
   SPOT_MIN_FRAME_PX frame pixels; negative when under half is hidden and it is at least twice that size;
-  only on clearly open eyes.
+  only on clearly open eyes. The simulator's positives are mostly its "lock" occlusions (a lock of hair
+  wide enough to hide the whole spot) and lids lowered over the whole spot.
 * crops the eye locator centred more than LOCATOR_MAX_RADII iris radii off the true iris show neither
   the truth's spot nor its iris: don't care for every reason but eye_closed, eye_out_of_frame and the
   phone pose (counted and printed per seed; the locator is capture.eyes').
@@ -24,6 +25,8 @@ the bands are printed with the table:
 * phone_pose_unknown: positive for every crop of a take whose AprilTag lies partly outside the simulated
   rear-camera photo (the truth record's tag corners), negative otherwise.
 * the others (no_face, exposure) have no injected positives here: their false positives count.
+
+Last, it prints capture.measure_crop's cost per crop on the real eye photo (:func:`measure_cost`).
 
 Run nice: ``nice -n 10 .venv/bin/python benchmarks/validity_eval.py --seeds 1 2 3`` (the demo protocol's own
 1920x1080, 2 s takes, 4 per seed: about a minute a seed here); ``--width 640 --height 360`` is faster but
@@ -244,6 +247,50 @@ def print_table(title: str, counts: dict[str, Counts]) -> None:
         )
 
 
+EYE_PHOTO = REPO.parent / "shared" / "data" / "eyes" / "isocialdb_002_002_L.jpg"
+
+
+def measure_cost(repeats: int = 2000) -> str:
+    """capture.measure_crop's cost on one realistic crop: the real eye photo in ../shared/data (the iris
+    and lids of tests/labeling/test_real_eye.py) cut to a 128 px crop, with its native square at the
+    size a 4K frame gives (iris radius 35 px: 91 px across); ingest pays this twice a frame."""
+    import timeit
+
+    import cv2
+
+    from capture import CROP_IRIS_RADII, measure_crop
+
+    gray = cv2.imread(str(EYE_PHOTO), cv2.IMREAD_GRAYSCALE)
+    if gray is None:
+        return f"measure_crop timing skipped: {EYE_PHOTO} not found"
+    cx, cy, r = 172.0, 142.0, 61.0  # the photo's iris, fitted by hand (test_real_eye.py)
+    upper = [(10, 185), (50, 150), (100, 118), (150, 108), (200, 110), (250, 122), (300, 145), (345, 165)]
+    lower = [(10, 185), (50, 190), (125, 190), (175, 194), (225, 188), (275, 172), (325, 160), (345, 165)]
+
+    def cut(n: int) -> tuple[np.ndarray, float]:
+        k = n / (CROP_IRIS_RADII * r)
+        m = np.array([[k, 0, (n - 1) / 2 - k * cx], [0, k, (n - 1) / 2 - k * cy]], np.float32)
+        out = cv2.warpAffine(gray, m, (n, n), flags=cv2.INTER_AREA, borderMode=cv2.BORDER_REPLICATE)
+        return out.astype(np.float32) / 255.0, k
+
+    luma, k = cut(128)
+    native, _ = cut(int(round(CROP_IRIS_RADII * 35)))
+
+    def to_crop(pts: list[tuple[int, int]]) -> np.ndarray:
+        return np.array([((128 - 1) / 2 + k * (x - cx), (128 - 1) / 2 + k * (y - cy)) for x, y in pts])
+
+    lids = (to_crop(upper), to_crop(lower))
+    cv2.setNumThreads(1)  # as ingest runs it
+    runs = [
+        timeit.timeit(lambda: measure_crop(luma, lids, native=native), number=repeats // 5) for _ in range(5)
+    ]
+    ms = min(runs) / (repeats // 5) * 1e3
+    return (
+        f"measure_crop: {ms:.3f} ms per crop (128 px crop, {native.shape[0]} px native square, "
+        f"best of 5 x {repeats // 5})"
+    )
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
@@ -296,6 +343,7 @@ def main(argv: list[str] | None = None) -> int:
         if (c.tp + c.fn and c.recall < args.target) or (c.tp + c.fp and c.precision < args.target)
     ]
     print(f"\nreasons under {args.target}: {short or 'none'}")
+    print(measure_cost())
     return 1 if args.check and short else 0
 
 

@@ -356,6 +356,8 @@ def _measure_columns(m: CropMeasures | None) -> dict[str, object]:
         "spot_bbox": list(m.spot_bbox) if m.spot_bbox else None,
         "spot_under_lid": m.spot_under_lid,
         "spot_edge_cut": m.spot_edge_cut,
+        "spot_hidden": m.spot_hidden,
+        "edge_steepness": list(m.edge_steepness) if m.edge_steepness else None,
     }
 
 
@@ -372,4 +374,6 @@ _MEASURE_COLUMNS = (
     "spot_bbox",
     "spot_under_lid",
     "spot_edge_cut",
+    "spot_hidden",
+    "edge_steepness",
 )

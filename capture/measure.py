@@ -8,7 +8,7 @@ depend on how bright the scene is.
 from __future__ import annotations
 
 import functools
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -18,16 +18,20 @@ from capture.records import CROP_IRIS_RADII
 EDGE_SIGMA_PX = 0.3  # Gaussian pre-smoothing (native pixels) so sensor noise does not count as an edge
 OVER_LEVEL = 0.98  # luma at or above: saturated
 UNDER_LEVEL = 0.02  # luma at or below: crushed to black
-SPOT_MIN_CONTRAST = 0.35  # (peak - cornea mean) / peak: how far the spot must stand above its cornea
+SPOT_MIN_CONTRAST = 0.25  # (peak - iris level) / peak: how far the spot must stand above the iris around it
 SPOT_DISC = 0.97  # the spot is searched within this share of the limbus radius (the sclera starts beyond)
-SPOT_LEVEL_DISC = 0.75  # the cornea's own level: mean luma within this share of the limbus radius
-SPOT_OVER_SCLERA = 0.05  # the spot's peak must outshine the mean sclera beside the iris by this much
+SPOT_LEVEL_PCT = 75.0  # the iris level: this percentile of the luma in the opening within SPOT_DISC
+SURROUND_PCT = 95.0  # the bright end of the diffuse surround: this percentile of the crop beyond 1.1 radii
+SPOT_OVER_SURROUND = 0.0  # (peak - that) / peak: a light's reflection is at least as bright as that
 EDGE_TOL_PX = 1.0  # a spot boundary pixel this close to the search disc's rim lies on the cornea's edge
 LID_TOL_PX = 2.0  # ... or this close to (or beyond) the eyelid margin lies on the lid
 BLUR_DISC = 1.25  # sharpness is judged within this share of the limbus radius (iris, limbus edge, spot)
 EDGE_PCT = 99.8  # percentile of the directional derivative (and top of the luma range) taken as the edges'
 LOW_PCT = 1.0  # bottom of the luma range (pupil) for the contrast that normalises the derivative
 MIN_BLUR_PX = 20  # fewer pixels than this inside the lid opening: judge the whole disc
+LID_MARGIN_RADII = 0.05  # the spot's peak is searched this far (limbus radii) inside the lid margin
+GLINT_MARGIN_SHARE = 0.6  # a blob with more of its pixels than this on that margin is the tear film's glint
+SPOT_PIECE_GAP = 1.0  # bright blobs this many spot sizes (box side) from the spot are pieces cut off it
 
 
 @dataclass(frozen=True)
@@ -46,6 +50,8 @@ class CropMeasures:
     spot_bbox: tuple[float, float, float, float] | None = None
     spot_under_lid: float | None = None
     spot_edge_cut: float | None = None
+    spot_hidden: float | None = None
+    edge_steepness: tuple[float, float, float, float] | None = None
 
 
 @functools.lru_cache(maxsize=64)
@@ -73,8 +79,7 @@ def edge_steepness(
     mask = _blur_disc(n)
     if lids_crop_px is not None:
         upper, lower = lids_crop_px
-        opening = aperture_mask((upper * scale, lower * scale), n)
-        inside = mask & opening
+        inside = mask & _opening((upper * scale, lower * scale), n).view(bool)
         if np.count_nonzero(inside) >= MIN_BLUR_PX:
             mask = inside
     vals = img[mask]
@@ -118,18 +123,14 @@ def _percentiles(values: np.ndarray, pcts: tuple[float, ...]) -> list[np.ndarray
 
 
 @functools.lru_cache(maxsize=8)
-def _geometry(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, slice]:
-    """Masks of an n-px crop: spot search disc, cornea level disc, sclera band (all uint8), the radial
-    distance map, and the central square used for sharpness."""
+def _geometry(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """The spot search disc of an n-px crop (uint8) and its radial distance map."""
     c = (n - 1) / 2
     r = n / CROP_IRIS_RADII
     yy, xx = np.mgrid[0:n, 0:n]
     rho = np.hypot(xx - c, yy - c).astype(np.float32)
     disc = (rho <= r * SPOT_DISC).astype(np.uint8)
-    level = (rho <= r * SPOT_LEVEL_DISC).astype(np.uint8)
-    sclera = ((rho >= 1.08 * r) & (np.abs(yy - c) <= 0.4 * r)).astype(np.uint8)
-    lo = max(0, int(round(c - r)))
-    return disc, level, sclera, rho, slice(lo, n - lo)
+    return disc, rho
 
 
 def measure_crop(
@@ -142,10 +143,10 @@ def measure_crop(
     Sharpness and motion blur use the central square one limbus diameter wide (iris, spot and lid
     margins) of ``native``, the same square at the video's own resolution, when given (a crop upsampled
     from a small eye is smooth whatever the blur); else of the crop. Exposure and mean luma use the whole
-    crop; the spot is searched within the limbus circle.
+    crop. The spot is searched within the limbus circle and, when the lids are given, inside the lid
+    opening and off its margin (:func:`_find_spot`).
     """
     n = luma.shape[0]
-    disc, level_disc, sclera, rho, _ = _geometry(n)
     if native is not None and native.shape[0] >= 12:
         steep = edge_steepness(native, lids_crop_px, native.shape[0] / n)
     else:
@@ -159,49 +160,135 @@ def measure_crop(
         exposure_under=float(np.count_nonzero(luma <= UNDER_LEVEL)) / luma.size,
         mean_luma=float(cv2.mean(luma)[0]),
         spot_present=False,
+        edge_steepness=(float(steep[0]), float(steep[1]), float(steep[2]), float(steep[3])),
     )
-    level = cv2.mean(luma, mask=level_disc)[0]
-    _, peak, _, peak_xy = cv2.minMaxLoc(luma, mask=disc)
+    spot = _find_spot(luma, lids_crop_px)
+    return base if spot is None else replace(base, spot_present=True, **spot)
+
+
+def _find_spot(luma: np.ndarray, lids_crop_px: tuple[np.ndarray, np.ndarray] | None) -> dict | None:
+    """The window's reflection: where, how big, and how much of it the lid, the cornea's edge and thin dark
+    occluders hide; None when there is none.
+
+    Its peak is searched within SPOT_DISC limbus radii and inside the lid opening at least
+    LID_MARGIN_RADII off its margin (the tear film there shines too). It must stand SPOT_MIN_CONTRAST
+    above the iris around it (the SPOT_LEVEL_PCT percentile of the opening within the disc, which the
+    pupil and dark occluders do not lower) and SPOT_OVER_SURROUND above the bright end of everything
+    diffuse around the eye (sclera, lids, skin): a light's mirror image outshines them, a bright patch of
+    iris does not. The spot is the blob above half way from the iris level to the peak around the
+    brightest pixel, grown over the whole opening, with the bright pieces close by that a lash or a hair
+    strand cut off it (``spot_hidden`` = the share of their filled convex hull they do not cover); a
+    blob that lies mostly on the lid margin is that glint, not the spot.
+    """
+    n = luma.shape[0]
+    disc, rho = _geometry(n)
+    r = n / CROP_IRIS_RADII
+    if lids_crop_px is not None:
+        opening = _opening(lids_crop_px, n)
+        margin = max(1, int(round(LID_MARGIN_RADII * r)))
+        inner = cv2.erode(opening, _disc_kernel(margin), borderType=cv2.BORDER_CONSTANT, borderValue=0)
+        search = cv2.bitwise_and(disc, inner)
+        grow = cv2.bitwise_and(disc, opening)
+        level_mask = grow if cv2.countNonZero(grow) >= MIN_BLUR_PX else disc
+    else:
+        search = grow = level_mask = disc
+        inner = None
+    if cv2.countNonZero(search) == 0:
+        return None
+    # the bright part of the iris (its upper quartile): a dark occluder or the pupil does not lower it
+    # ranks on every other pixel and row: the same statistic at a quarter of the cost
+    sub = luma[::2, ::2]
+    level = _rank(sub[level_mask[::2, ::2].view(bool)], SPOT_LEVEL_PCT)
+    _, peak, _, peak_xy = cv2.minMaxLoc(luma, mask=search)
     if peak <= 0 or (peak - level) / peak < SPOT_MIN_CONTRAST:
-        return base
-    if peak < cv2.mean(luma, mask=sclera)[0] + SPOT_OVER_SCLERA:
-        return base  # nothing on the cornea outshines the white of the eye: no reflection of a light
-    thr = level + 0.5 * (peak - level)  # half way from the cornea's own level to the spot's peak
-    mask = cv2.bitwise_and((luma >= thr).view(np.uint8), disc)
+        return None
+    # a light's reflection outshines everything diffuse around the eye (sclera, lids, skin): the bright end
+    # of the crop outside the iris
+    surround = _rank(sub[_outside_sub(n)], SURROUND_PCT)
+    if (peak - surround) / peak < SPOT_OVER_SURROUND:
+        return None
+    thr = level + 0.5 * (peak - level)  # half way from the iris's level to the spot's peak
+    mask = cv2.bitwise_and((luma >= thr).view(np.uint8), grow)
     x, y, w, h = cv2.boundingRect(mask)
     roi = (slice(max(y - 1, 0), y + h + 1), slice(max(x - 1, 0), x + w + 1))
     oy, ox = roi[0].start, roi[1].start
     count, labels, stats, _ = cv2.connectedComponentsWithStats(mask[roi], connectivity=8)
-    best = labels[peak_xy[1] - oy, peak_xy[0] - ox]  # the blob that holds the brightest pixel
+    best = int(labels[peak_xy[1] - oy, peak_xy[0] - ox])  # the blob that holds the brightest pixel
     if best == 0:
         best = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
-    blob = (labels == best).view(np.uint8) if labels.dtype == np.uint8 else (labels == best).astype(np.uint8)
+    # pieces of the same spot that a lash or strand cut off: blobs within SPOT_PIECE_GAP of its box
+    bx, by, bw, bh = stats[best, :4]
+    gap = max(2.0, SPOT_PIECE_GAP * max(bw, bh))
+    x0s, y0s = stats[:, cv2.CC_STAT_LEFT], stats[:, cv2.CC_STAT_TOP]
+    x1s, y1s = x0s + stats[:, cv2.CC_STAT_WIDTH], y0s + stats[:, cv2.CC_STAT_HEIGHT]
+    near = (x0s <= bx + bw + gap) & (x1s >= bx - gap) & (y0s <= by + bh + gap) & (y1s >= by - gap)
+    near[0] = False
+    near &= stats[:, cv2.CC_STAT_AREA] >= 2
+    near[best] = True
+    blob = near[labels].view(np.uint8)
     ys, xs = np.nonzero(blob)
+    if inner is not None:  # the glint of the tear film on the lid margin is no spot
+        on_margin = 1.0 - float(np.count_nonzero(inner[roi][ys, xs])) / len(xs)
+        if on_margin > GLINT_MARGIN_SHARE:
+            return None
     weight = luma[roi][ys, xs] - thr + 1e-3
     cx = float(np.dot(xs, weight) / weight.sum()) + ox
     cy = float(np.dot(ys, weight) / weight.sum()) + oy
     bbox = (float(xs.min() + ox), float(ys.min() + oy), float(xs.max() + ox + 1), float(ys.max() + oy + 1))
-    edge = (blob - cv2.erode(blob, _CROSS, borderType=cv2.BORDER_CONSTANT, borderValue=0)).astype(bool)
+    filled = _fill_holes(blob)  # the phone's own reflection is a hole inside the spot, not an occluder
+    hidden = 0.0  # one piece: its notches are the phone's own reflection or the lid's curve, not a strand
+    if int(near.sum()) > 1:  # pieces cut apart: what lies between them within their hull is hidden
+        hull = np.zeros_like(blob)
+        cv2.fillConvexPoly(hull, cv2.convexHull(np.stack([xs, ys], axis=1).astype(np.int32)), 1)
+        hull_area = cv2.countNonZero(hull | filled)
+        hidden = max(0.0, 1.0 - cv2.countNonZero(filled) / hull_area) if hull_area else 0.0
+    edge = (filled - cv2.erode(filled, _CROSS, borderType=cv2.BORDER_CONSTANT, borderValue=0)).astype(bool)
     edge_rho = rho[roi][edge]
-    rim = SPOT_DISC * n / CROP_IRIS_RADII - EDGE_TOL_PX  # the search disc ends just inside the limbus
+    rim = SPOT_DISC * r - EDGE_TOL_PX  # the search disc ends just inside the limbus
     edge_cut = float(np.mean(edge_rho >= rim)) if edge_rho.size else 0.0
     under_lid = None
     if lids_crop_px is not None:
-        under_lid = _share_on_lid(edge, roi, lids_crop_px, n)
-    return CropMeasures(
-        sharpness=base.sharpness,
-        motion_blur=base.motion_blur,
-        exposure_over=base.exposure_over,
-        exposure_under=base.exposure_under,
-        mean_luma=base.mean_luma,
-        spot_present=True,
-        spot_area_px=float(len(xs)),
-        spot_cx_px=cx,
-        spot_cy_px=cy,
-        spot_bbox=bbox,
-        spot_under_lid=under_lid,
-        spot_edge_cut=edge_cut,
-    )
+        under_lid = _share_on_lid(edge, roi, opening)
+    return {
+        "spot_area_px": float(len(xs)),
+        "spot_cx_px": cx,
+        "spot_cy_px": cy,
+        "spot_bbox": bbox,
+        "spot_under_lid": under_lid,
+        "spot_edge_cut": edge_cut,
+        "spot_hidden": hidden,
+    }
+
+
+def _fill_holes(blob: np.ndarray) -> np.ndarray:
+    """uint8 mask with its enclosed holes filled (whatever the border cannot reach from outside)."""
+    h, w = blob.shape
+    pad = np.zeros((h + 2, w + 2), np.uint8)
+    pad[1:-1, 1:-1] = blob
+    outside = pad.copy()
+    cv2.floodFill(outside, np.zeros((h + 4, w + 4), np.uint8), (0, 0), 1)
+    return np.asarray(blob | (1 - outside[1:-1, 1:-1]), np.uint8)
+
+
+def _rank(values: np.ndarray, pct: float) -> float:
+    """The value at ``pct`` percent of the sorted values (nearest rank; one partition, no sort)."""
+    if values.size == 0:
+        return 0.0
+    k = min(values.size - 1, int(round(pct / 100 * (values.size - 1))))
+    return float(np.partition(values, k)[k])
+
+
+@functools.lru_cache(maxsize=8)
+def _outside_sub(n: int) -> np.ndarray:
+    """bool: every other pixel and row of the crop beyond 1.1 limbus radii (sclera, lids, skin)."""
+    c = (n - 1) / 2
+    yy, xx = np.mgrid[0:n:2, 0:n:2]
+    return np.asarray(np.hypot(xx - c, yy - c) >= 1.1 * n / CROP_IRIS_RADII)
+
+
+@functools.lru_cache(maxsize=8)
+def _disc_kernel(radius: int) -> np.ndarray:
+    return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))
 
 
 _CROSS = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
@@ -209,21 +296,25 @@ _CROSS = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
 
 def aperture_mask(lids_crop_px: tuple[np.ndarray, np.ndarray], n: int) -> np.ndarray:
     """The visible eye opening between the lid polylines (corner to corner), as a bool (n, n) mask."""
+    return _opening(lids_crop_px, n).view(bool)
+
+
+def _opening(lids_crop_px: tuple[np.ndarray, np.ndarray], n: int) -> np.ndarray:
+    """:func:`aperture_mask` as uint8 0/1."""
     upper, lower = lids_crop_px
     poly = np.vstack([upper, lower[::-1]])
     mask = np.zeros((n, n), np.uint8)
     cv2.fillPoly(mask, [np.round(poly * 16).astype(np.int32)], 1, lineType=cv2.LINE_8, shift=4)
-    return mask.astype(bool)
+    return mask
 
 
-def _share_on_lid(
-    edge: np.ndarray, roi: tuple[slice, slice], lids_crop_px: tuple[np.ndarray, np.ndarray], n: int
-) -> float:
-    """Share of the spot's boundary pixels on the eyelid margin (within LID_TOL_PX of it) or beyond it."""
+def _share_on_lid(edge: np.ndarray, roi: tuple[slice, slice], opening: np.ndarray) -> float:
+    """Share of the spot's boundary pixels on the eyelid margin (within LID_TOL_PX of it) or beyond it;
+    ``opening`` is the lid opening (uint8 0/1, crop pixels)."""
     pad = int(np.ceil(LID_TOL_PX)) + 1
     ys, xs = roi
     big = (slice(max(ys.start - pad, 0), ys.stop + pad), slice(max(xs.start - pad, 0), xs.stop + pad))
-    inside = aperture_mask(lids_crop_px, n)[big].astype(np.uint8)
+    inside = opening[big]
     dist = cv2.distanceTransform(inside, cv2.DIST_L2, 3)  # distance to the nearest pixel outside the opening
     inner = dist[
         ys.start - big[0].start : ys.stop - big[0].start, xs.start - big[1].start : xs.stop - big[1].start

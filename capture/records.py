@@ -90,6 +90,11 @@ CROP_SCHEMA = pa.schema(
         pa.field("spot_bbox", pa.list_(pa.float32(), 4)),  # x0, y0, x1, y1 in crop pixels
         pa.field("spot_under_lid", pa.float32()),  # share of the expected spot hidden by the eyelid
         pa.field("spot_edge_cut", pa.float32()),  # share of the spot's boundary on the cornea's edge
+        pa.field(
+            "spot_hidden", pa.float32()
+        ),  # share of the spot's outline hidden by lashes, hair (capture.measure)
+        # edge steepness at 0, 90, 45 and 135 degrees (sharpness is the least); labelling compares it per take
+        pa.field("edge_steepness", pa.list_(pa.float32(), 4)),
     ]
 )
 

@@ -28,11 +28,12 @@ from labeling.labels import ProtocolCache
 from labeling.schema import REASONS
 from labeling.validity import (
     MASKS,
-    MEASUREMENT_COLUMNS,
     REASON_THRESHOLDS,
+    SHARD_COLUMNS,
     Thresholds,
     score_crops,
     thresholds_from_protocol,
+    with_take_measures,
 )
 from protocols import Protocol
 
@@ -46,6 +47,8 @@ THRESHOLD_MEASUREMENT = {
     "spot_area_min_px": "spot_area_px",
     "spot_occluded_max": "spot_under_lid",
     "spot_edge_cut_max": "spot_edge_cut",
+    "spot_hidden_max": "spot_hidden",
+    "sharpness_rel_min": "sharpness_rel",
     "exposure_over_max": "exposure_over",
     "exposure_under_max": "exposure_under",
     "face_score_min": "face_score",
@@ -126,7 +129,9 @@ def read_hand_labels(path: Path | str) -> list[tuple[str, str]]:
     return rows
 
 
-def _measurements(work_dir: Path, crop_ids: list[str]) -> tuple[pa.Table, np.ndarray, list[str]]:
+def _measurements(
+    work_dir: Path, crop_ids: list[str], thresholds: Thresholds
+) -> tuple[pa.Table, np.ndarray, list[str]]:
     """Measurement rows for ``crop_ids`` (in that order where found), their phone_pose_ok, unmatched ids."""
     wanted: dict[tuple[str, str], set[tuple[int, str]]] = {}
     for cid in crop_ids:
@@ -138,12 +143,13 @@ def _measurements(work_dir: Path, crop_ids: list[str]) -> tuple[pa.Table, np.nda
     takes = source.read_takes(work_dir).to_pylist()
     pose_ok = {(r["session_id"], r["take_id"]): bool(r["phone_pose_ok"]) for r in takes}
     shards = {(s, t): p for s, t, p in source.crop_shards(work_dir)}
-    cols = ["session_id", "take_id", "frame_index", "eye", *MEASUREMENT_COLUMNS]
+    cols = list(dict.fromkeys(["session_id", "take_id", "frame_index", "eye", *SHARD_COLUMNS]))
     parts, poses = [], []
     for key, frames in wanted.items():
         if key not in shards:
             continue
-        tab = source.read_crops(shards[key], columns=cols)
+        # relative measures need the whole take: derive them before keeping the hand-labelled crops
+        tab = with_take_measures(source.read_crops(shards[key], columns=cols), thresholds)
         ids = pc.binary_join_element_wise(
             pa.repeat(pa.scalar(key[0]), tab.num_rows),
             tab.column("take_id"),
@@ -163,12 +169,12 @@ def _measurements(work_dir: Path, crop_ids: list[str]) -> tuple[pa.Table, np.nda
     return table, np.concatenate(poses), [c for c in crop_ids if c not in found]
 
 
-def _candidates(values: np.ndarray, current: float, kind: str) -> list[float]:
+def _candidates(values: np.ndarray, current: float, kind: str, limit: int = MAX_CANDIDATES) -> list[float]:
     """Thresholds worth trying: midpoints between measured values, the current one, and 'never fires'."""
     v = np.unique(values[np.isfinite(values)])
     mids = (v[:-1] + v[1:]) / 2 if len(v) > 1 else v
-    if len(mids) > MAX_CANDIDATES:
-        mids = np.quantile(mids, np.linspace(0, 1, MAX_CANDIDATES))
+    if len(mids) > limit:
+        mids = np.quantile(mids, np.linspace(0, 1, limit))
     off = (
         (float(v.min()) / 2 if len(v) and v.min() > 0 else 1e-6)
         if kind == "min"
@@ -198,7 +204,7 @@ def calibrate(
     work = Path(work_dir)
     thresholds = _starting_thresholds(work, protocol, overrides)
     hand = read_hand_labels(hand_csv)
-    table, pose_ok, unmatched = _measurements(work, [c for c, _ in hand])
+    table, pose_ok, unmatched = _measurements(work, [c for c, _ in hand], thresholds)
     if table.num_rows == 0:
         raise LabelingError(f"{hand_csv}: none of its {len(hand)} crop ids is in {work}")
     verdict_of = dict(hand)
@@ -232,6 +238,8 @@ def calibrate(
                     table[THRESHOLD_MEASUREMENT[k]].cast(pa.float64()).to_numpy(zero_copy_only=False)[rel],
                     current[k],
                     "min" if k.endswith("_min") or k.endswith("_min_px") else "max",
+                    # a reason with three thresholds tries fewer values of each: the grid stays ~24^2
+                    max(4, int(MAX_CANDIDATES ** (2 / len(keys)))),
                 )
                 for k in keys
             ]

@@ -28,12 +28,18 @@ from labeling import LabelingError, source
 from labeling.labels import CROP_KEY_COLUMNS, ProtocolCache, label_table
 from labeling.schema import LABEL_SCHEMA_VERSION
 from labeling.store import MANIFEST, META_KEY, label_shards, labels_path, labels_root, read_provenance
-from labeling.validity import MEASUREMENT_COLUMNS, Thresholds, score_crops, thresholds_from_protocol
+from labeling.validity import (
+    SHARD_COLUMNS,
+    Thresholds,
+    score_crops,
+    thresholds_from_protocol,
+    with_take_measures,
+)
 from protocols import Protocol, atomic_path, write_text_atomic
 
 log = logging.getLogger(__name__)
 
-CROP_COLUMNS = list(dict.fromkeys([*CROP_KEY_COLUMNS, *MEASUREMENT_COLUMNS]))
+CROP_COLUMNS = list(dict.fromkeys([*CROP_KEY_COLUMNS, *SHARD_COLUMNS]))
 
 
 @dataclass(frozen=True)
@@ -100,7 +106,7 @@ def label_take(
 
     Returns (path, rows, valid rows).
     """
-    crops = source.read_crops(crop_path, columns=CROP_COLUMNS)
+    crops = with_take_measures(source.read_crops(crop_path, columns=CROP_COLUMNS), thresholds)
     validity = score_crops(crops, thresholds, phone_pose_ok=bool(take["phone_pose_ok"]))
     table = label_table(take, protocol, crops, validity, thresholds.sha256)
     meta = {META_KEY: json.dumps(dict(provenance), sort_keys=True).encode()}

@@ -34,14 +34,14 @@ from labeling import LabelingError
 from labeling.schema import REASONS
 
 # Bump when a score's definition changes: it is part of the thresholds hash, so old labels are redone.
-SCORING_VERSION = 2
+SCORING_VERSION = 3
 
 # Which thresholds feed each reason (names are protocols.loader.VALIDITY_KEYS); calibration fits these.
 REASON_THRESHOLDS: dict[str, tuple[str, ...]] = {
-    "motion_blur": ("sharpness_min", "motion_blur_max"),
+    "motion_blur": ("sharpness_min", "sharpness_rel_min"),
     "eye_closed": ("openness_min",),
     "spot_missing": ("spot_area_min_px",),
-    "spot_occluded": ("spot_occluded_max", "spot_edge_cut_max"),
+    "spot_occluded": ("spot_occluded_max", "spot_edge_cut_max", "spot_hidden_max"),
     "overexposed": ("exposure_over_max",),
     "underexposed": ("exposure_under_max",),
     "no_face": ("face_score_min",),
@@ -61,7 +61,17 @@ MASKS: dict[str, tuple[str, ...]] = {
     "motion_blur": ("spot_missing", "spot_occluded"),
 }
 
-# Crop measurements the scores read (CROP_SCHEMA names); the take's phone_pose_ok joins them per row.
+# Inputs of with_take_measures (CROP_SCHEMA names).
+TAKE_MEASURE_COLUMNS = ("frame_index", "eye", "eye_in_frame", "openness", "edge_steepness", "spot_present")
+# Derived per take by :func:`with_take_measures` (not CROP_SCHEMA columns): see its docstring.
+TAKE_RELATIVE_SHARPNESS = "sharpness_rel"
+TAKE_SPOT_SHARE = "spot_share"
+USUAL_SPOT_SHARE = 0.2  # a spot seen on at least this share of an eye's open crops exists for the take's pose
+# Thresholds that shape the derived measures but are not compared with a measurement of their own.
+DERIVATION_THRESHOLDS = ("blur_openness_min", "motion_blur_max")
+
+# Crop measurements the scores read (CROP_SCHEMA names, and the derived sharpness_rel); the take's
+# phone_pose_ok joins them per row.
 MEASUREMENT_COLUMNS = (
     "face_found",
     "face_score",
@@ -75,6 +85,9 @@ MEASUREMENT_COLUMNS = (
     "spot_area_px",
     "spot_under_lid",
     "spot_edge_cut",
+    "spot_hidden",
+    TAKE_RELATIVE_SHARPNESS,
+    TAKE_SPOT_SHARE,
 )
 
 
@@ -85,7 +98,7 @@ class Thresholds:
     values: Mapping[str, float]
 
     def __post_init__(self) -> None:
-        needed = {k for keys in REASON_THRESHOLDS.values() for k in keys}
+        needed = {k for keys in REASON_THRESHOLDS.values() for k in keys} | set(DERIVATION_THRESHOLDS)
         missing = sorted(needed - set(self.values))
         if missing:
             raise LabelingError(f"validity thresholds missing: {missing} (have {sorted(self.values)})")
@@ -226,10 +239,19 @@ def score_crops(
     s["eye_closed"] = _min_score(col["openness"], t["openness_min"])
     f["eye_closed"] = col["openness"] < t["openness_min"]
 
-    s["motion_blur"] = np.maximum(
-        _min_score(col["sharpness"], t["sharpness_min"]), _max_score(col["motion_blur"], t["motion_blur_max"])
+    rel = col[TAKE_RELATIVE_SHARPNESS]
+    s["motion_blur"] = np.maximum.reduce(
+        [
+            _min_score(col["sharpness"], t["sharpness_min"]),
+            _max_score(col["motion_blur"], t["motion_blur_max"]),
+            _min_score(rel, t["sharpness_rel_min"]),
+        ]
     )
-    f["motion_blur"] = (col["sharpness"] < t["sharpness_min"]) | (col["motion_blur"] > t["motion_blur_max"])
+    f["motion_blur"] = (
+        (col["sharpness"] < t["sharpness_min"])
+        | (col["motion_blur"] > t["motion_blur_max"])
+        | (rel < t["sharpness_rel_min"])
+    )
 
     present = col["spot_present"] == 1
     area = np.where(present, col["spot_area_px"], 0.0)
@@ -237,13 +259,25 @@ def score_crops(
     s["spot_missing"] = _min_score(area, t["spot_area_min_px"])
     f["spot_missing"] = area < t["spot_area_min_px"]
 
-    s["spot_occluded"] = np.maximum(
-        _max_score(col["spot_under_lid"], t["spot_occluded_max"]),
-        _max_score(col["spot_edge_cut"], t["spot_edge_cut_max"]),
+    s["spot_occluded"] = np.maximum.reduce(
+        [
+            _max_score(col["spot_under_lid"], t["spot_occluded_max"]),
+            _max_score(col["spot_edge_cut"], t["spot_edge_cut_max"]),
+            _max_score(col["spot_hidden"], t["spot_hidden_max"]),
+        ]
     )
-    f["spot_occluded"] = (col["spot_under_lid"] > t["spot_occluded_max"]) | (
-        col["spot_edge_cut"] > t["spot_edge_cut_max"]
+    f["spot_occluded"] = (
+        (col["spot_under_lid"] > t["spot_occluded_max"])
+        | (col["spot_edge_cut"] > t["spot_edge_cut_max"])
+        | (col["spot_hidden"] > t["spot_hidden_max"])
     )
+    # a spot this eye shows on most of the take's open crops cannot vanish by itself (pose and field are
+    # fixed over a take): where it is missing, something hides it or it left the cornea
+    hidden_away = ~present & (col[TAKE_SPOT_SHARE] >= USUAL_SPOT_SHARE)
+    s["spot_occluded"] = np.where(
+        hidden_away, np.maximum(s["spot_occluded"], col[TAKE_SPOT_SHARE]), s["spot_occluded"]
+    )
+    f["spot_occluded"] |= hidden_away
 
     s["overexposed"] = _max_score(col["exposure_over"], t["exposure_over_max"])
     f["overexposed"] = col["exposure_over"] > t["exposure_over_max"]
@@ -263,3 +297,96 @@ def score_crops(
             masked[on, idx[r]] = False
     scores = {r: np.clip(s[r], 0.0, 1.0).astype(np.float32) for r in REASONS}
     return Validity(scores=scores, flags=masked)
+
+
+# What labelling reads from a crop shard: the measurements and what with_take_measures derives from.
+SHARD_COLUMNS = tuple(
+    dict.fromkeys(
+        [c for c in MEASUREMENT_COLUMNS if c not in (TAKE_RELATIVE_SHARPNESS, TAKE_SPOT_SHARE)]
+        + list(TAKE_MEASURE_COLUMNS)
+    )
+)
+
+# A take's eye needs this many judged crops for its own reference sharpness (fewer: no relative measure).
+MIN_REFERENCE_CROPS = 10
+
+
+def with_take_measures(crops: pa.Table, thresholds: Thresholds) -> pa.Table:
+    """``crops`` (one take's rows) with the derived columns ``sharpness_rel`` and ``spot_share`` appended
+    (float32, null where not judged).
+
+    ``spot_share``: the share of this eye's judged crops (see below) in the take that show a spot; where
+    it is over USUAL_SPOT_SHARE, a crop of that eye without a spot is ``spot_occluded`` as well as
+    ``spot_missing`` (:func:`score_crops`).
+
+    An absolute sharpness does not carry across cameras, focus and eyes, so blur is also judged against
+    the take itself: for each eye, the median of each of the four directional edge steepnesses
+    (CROP_SCHEMA ``edge_steepness``) over its crops that can be judged (in frame, at least
+    ``blur_openness_min`` open: a narrower eye shows too few edges of its own) is its reference. Per
+    direction, the frame keeps the sharpest of its judged eyes' ratios to their references (a shake or a
+    defocus blurs the whole frame, both eyes alike, while a strand or a lid over one eye only takes away
+    that eye's edges; and a frame's open eye speaks for a narrow one), and the most blurred direction is
+    taken: ``sharpness_rel = min over directions``, about 1 on a frame as sharp as the take usually is,
+    well under 1 across a blur. Null on frames without a judged eye, for eyes with fewer than
+    MIN_REFERENCE_CROPS judged crops, and when the shard has no ``edge_steepness`` (ingested before it
+    existed). So a take that is blurred throughout is caught only by the absolute ``sharpness_min``.
+    """
+    n = crops.num_rows
+    out = np.full(n, np.nan)
+    share = np.full(n, np.nan)
+    if n and "spot_present" in crops.column_names:
+        eye = np.asarray(crops.column("eye").to_numpy(zero_copy_only=False), object)
+        judged = (_column(crops, "eye_in_frame", n) == 1) & (
+            _column(crops, "openness", n) >= thresholds["blur_openness_min"]
+        )
+        present = _column(crops, "spot_present", n) == 1
+        for e in np.unique(eye):
+            mine = judged & (eye == e)
+            if mine.sum() >= MIN_REFERENCE_CROPS:
+                share[eye == e] = present[mine].mean()
+    if n and "edge_steepness" in crops.column_names:
+        steep = _steepness_matrix(crops.column("edge_steepness"), n)
+        frame = np.asarray(crops.column("frame_index").to_numpy(zero_copy_only=False), np.int64)
+        eye = np.asarray(crops.column("eye").to_numpy(zero_copy_only=False), object)
+        open_ = _column(crops, "openness", n)
+        in_frame = _column(crops, "eye_in_frame", n) == 1
+        judged = (
+            in_frame
+            & (open_ >= thresholds["blur_openness_min"])
+            & np.isfinite(steep).all(axis=1)
+            & (steep > 0).all(axis=1)
+        )
+        logs = np.full((n, 4), np.nan)
+        for e in np.unique(eye):
+            mine = judged & (eye == e)
+            if mine.sum() >= MIN_REFERENCE_CROPS:
+                ref = np.median(steep[mine], axis=0)
+                logs[mine] = np.log(steep[mine] / ref)
+        frames, inverse = np.unique(frame, return_inverse=True)
+        have = np.isfinite(logs[:, 0])
+        per_frame = np.full((len(frames), 4), -np.inf)
+        np.maximum.at(per_frame, inverse[have], logs[have])
+        per_frame[~np.isfinite(per_frame)] = np.nan
+        out = np.exp(per_frame.min(axis=1))[inverse]
+    for name, values in ((TAKE_RELATIVE_SHARPNESS, out), (TAKE_SPOT_SHARE, share)):
+        if name in crops.column_names:
+            crops = crops.drop_columns([name])
+        crops = crops.append_column(
+            name, pa.array(values.astype(np.float32), type=pa.float32(), from_pandas=True)
+        )
+    return crops
+
+
+def _steepness_matrix(col: pa.ChunkedArray | pa.Array, n: int) -> np.ndarray:
+    """(n, 4) float64 of a list<float32>[4] column, NaN rows where null."""
+    arr = col.combine_chunks() if isinstance(col, pa.ChunkedArray) else col
+    if not isinstance(arr, pa.FixedSizeListArray) or arr.type.list_size != 4:
+        out = np.full((n, 4), np.nan)
+        for i, v in enumerate(arr.to_pylist()):
+            if v is not None and len(v) == 4 and None not in v:
+                out[i] = v
+        return out
+    child = arr.values.slice(arr.offset * 4, n * 4).cast(pa.float64())
+    out = np.asarray(child.to_numpy(zero_copy_only=False), np.float64).reshape(n, 4).copy()
+    out[~np.asarray(arr.is_valid().to_numpy(zero_copy_only=False), bool)] = np.nan
+    return out

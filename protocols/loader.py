@@ -28,10 +28,13 @@ from protocols.schema import (
 VALIDITY_KEYS = {
     "sharpness_min",
     "motion_blur_max",
+    "sharpness_rel_min",
+    "blur_openness_min",
     "openness_min",
     "spot_area_min_px",
     "spot_occluded_max",
     "spot_edge_cut_max",
+    "spot_hidden_max",
     "exposure_over_max",
     "exposure_under_max",
     "face_score_min",

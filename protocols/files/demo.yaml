@@ -41,15 +41,19 @@ take:
 subject_heights_m: [1.55, 1.90]
 
 # Validity thresholds (scores in labeling/validity.py), set on simulated 1920x1080 demo takes through real
-# ingest (benchmarks/validity_eval.py): sharpness is edge steepness in limbus radii per edge width (clean
-# crops mostly 2.8-5, blurs of >= 0.3 iris radii mostly under 2.75); see docs/labeling.md for what each reaches.
+# ingest (benchmarks/validity_eval.py, seeds 11-15; reported on 16-20): blur is judged against the take
+# itself (sharpness_rel: the frame's edge steepness over the take's median, ~1 when sharp), with an absolute
+# floor on sharpness (edge steepness in limbus radii per edge width); see docs/labeling.md for what each reaches.
 validity:
-  sharpness_min: 2.75
-  motion_blur_max: 0.7
+  sharpness_min: 1.8
+  motion_blur_max: 0.9
+  sharpness_rel_min: 0.76
+  blur_openness_min: 0.5
   openness_min: 0.35
   spot_area_min_px: 6
-  spot_occluded_max: 0.25
+  spot_occluded_max: 0.3
   spot_edge_cut_max: 0.4
+  spot_hidden_max: 0.7
   exposure_over_max: 0.2
   exposure_under_max: 0.6
   face_score_min: 0.5

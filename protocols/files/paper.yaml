@@ -59,10 +59,13 @@ subject_heights_m: [1.50, 1.95]
 validity:
   sharpness_min: 5.0  # edge steepness: the real eye photo in tests scores 11.0, its blurred copies 3.2-4.2 (not calibrated on 4K takes)
   motion_blur_max: 0.7
+  sharpness_rel_min: 0.76  # the frame's edge steepness over the take's own median (labeling.with_take_measures)
+  blur_openness_min: 0.5
   openness_min: 0.35
   spot_area_min_px: 6
   spot_occluded_max: 0.25
   spot_edge_cut_max: 0.3
+  spot_hidden_max: 0.7
   exposure_over_max: 0.2
   exposure_under_max: 0.6
   face_score_min: 0.5

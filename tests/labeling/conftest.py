@@ -27,7 +27,7 @@ GOOD = {
     "tracked": False,
     "openness": 0.9,
     "blink_score": 0.05,
-    "sharpness": 4.0,  # edge steepness of a sharp crop (demo sharpness_min 2.3)
+    "sharpness": 4.0,  # edge steepness of a sharp crop (demo sharpness_min 1.5)
     "motion_blur": 0.1,
     "exposure_over": 0.01,
     "exposure_under": 0.05,
@@ -39,6 +39,8 @@ GOOD = {
     "spot_bbox": [55.0, 55.0, 65.0, 65.0],
     "spot_under_lid": 0.0,
     "spot_edge_cut": 0.0,
+    "spot_hidden": 0.0,
+    "edge_steepness": [4.0, 4.4, 4.2, 4.6],
 }
 
 

@@ -95,11 +95,9 @@ def test_copy_with_the_spot_covered_is_not_valid(eye):
     assert reasons and set(reasons) <= {"spot_missing", "spot_occluded"}
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="capture.measure_crop takes the tear-film glint on the lower lid margin for the spot once the "
-    "window reflection is hidden (spot_under_lid 1.0), so the crop reads spot_occluded, not spot_missing; "
-    "needs the spot search kept inside the lid aperture, off its margin (request to ingest, docs/labeling.md)",
-)
 def test_copy_with_the_spot_covered_is_flagged_spot_missing(eye):
-    assert _validity(_measure(_covered(eye))) == ["spot_missing"]
+    """With the window painted over, nothing on the cornea outshines the lids and skin around the eye: the
+    tear film's glint on the lower lid margin and the bright iris fibres are not taken for the spot."""
+    m = _measure(_covered(eye))
+    assert not m.spot_present
+    assert _validity(m) == ["spot_missing"]

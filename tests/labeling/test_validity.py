@@ -8,7 +8,7 @@ import pytest
 
 from capture.records import CROP_SCHEMA
 from labeling import REASONS, LabelingError, parse_overrides, score_crops, thresholds_from_protocol
-from labeling.validity import MASKS
+from labeling.validity import MASKS, with_take_measures
 from protocols import load_protocol
 from tests.labeling.conftest import GOOD, crop_rows
 
@@ -17,15 +17,17 @@ THR = thresholds_from_protocol(load_protocol("demo"))
 CASES = [
     ({}, []),
     ({"sharpness": 0.1}, ["motion_blur"]),
-    ({"motion_blur": 0.9}, ["motion_blur"]),
+    ({"motion_blur": 0.97}, ["motion_blur"]),
     ({"openness": 0.1}, ["eye_closed"]),
     # a closed eye hides its spot: the spot reasons follow from it and are not listed
     ({"openness": 0.05, "spot_present": False, "spot_area_px": 0.0}, ["eye_closed"]),
-    ({"openness": 0.05, "sharpness": 0.1, "motion_blur": 0.9}, ["eye_closed"]),
+    ({"openness": 0.05, "sharpness": 0.1, "motion_blur": 0.97}, ["eye_closed"]),
     ({"spot_present": False, "spot_area_px": None}, ["spot_missing"]),
     ({"spot_area_px": 2.0}, ["spot_missing"]),
     ({"spot_under_lid": 0.5}, ["spot_occluded"]),
     ({"spot_edge_cut": 0.6}, ["spot_occluded"]),
+    ({"spot_hidden": 0.8}, ["spot_occluded"]),
+    ({"spot_hidden": 0.5}, []),
     ({"exposure_over": 0.5}, ["overexposed"]),
     ({"exposure_under": 0.9}, ["underexposed"]),
     ({"face_found": False, "face_score": None, "sharpness": None, "spot_present": None}, ["no_face"]),
@@ -99,3 +101,70 @@ def test_bad_overrides_are_named(bad):
 def test_non_positive_threshold_refused():
     with pytest.raises(LabelingError, match="positive"):
         thresholds_from_protocol(load_protocol("demo"), {"openness_min": 0.0})
+
+
+def _take(measurements: list[dict]) -> pa.Table:
+    return pa.Table.from_pylist(crop_rows("S01-D2", "D2-r1c1-t1-y+00-p+00", measurements), schema=CROP_SCHEMA)
+
+
+def _blurred_take(frames: int = 40, blurred: tuple[int, ...] = (10, 11, 25)) -> list[dict]:
+    """Both eyes of ``frames`` frames; on ``blurred`` frames every direction but one keeps its steepness."""
+    rng = np.random.default_rng(1)
+    rows = []
+    for f in range(frames):
+        for eye in ("left", "right"):
+            steep = [float(v) for v in rng.uniform(3.5, 4.5, 4)]
+            if f in blurred:
+                steep[2] *= 0.5  # a streak along 45 degrees halves the edges across it
+            rows.append({"frame_index": f, "eye": eye, "edge_steepness": steep, "sharpness": min(steep)})
+    return rows
+
+
+def test_blur_relative_to_the_take_flags_the_blurred_frames_only():
+    rows = _blurred_take()
+    table = with_take_measures(_take(rows), THR)
+    rel = table["sharpness_rel"].to_numpy(zero_copy_only=False)
+    frames = table["frame_index"].to_numpy()
+    blurred = np.isin(frames, (10, 11, 25))
+    assert rel[blurred].max() < 0.7 and rel[~blurred].min() > THR["sharpness_rel_min"]
+    flags = score_crops(table, THR).flags[:, REASONS.index("motion_blur")]
+    # the absolute sharpness (>= 1.75) passes everywhere: only the take-relative measure sees the blur
+    assert (flags == blurred).all()
+
+
+def test_a_frame_is_as_sharp_as_its_sharpest_judged_eye():
+    rows = _blurred_take(blurred=())
+    for r in rows:
+        if r["frame_index"] == 5 and r["eye"] == "left":
+            r["edge_steepness"] = [1.0, 1.0, 1.0, 1.0]  # a strand over this eye took its edges away
+        if r["frame_index"] == 7 and r["eye"] == "right":
+            r["openness"] = 0.2  # too narrow to judge: the open left eye speaks for the frame
+            r["edge_steepness"] = [0.5, 0.5, 0.5, 0.5]
+    table = with_take_measures(_take(rows), THR)
+    rel = table["sharpness_rel"].to_numpy(zero_copy_only=False)
+    assert rel.min() > THR["sharpness_rel_min"]
+
+
+def test_take_measures_need_a_reference():
+    few = with_take_measures(_take(_blurred_take(frames=4)), THR)  # 4 crops per eye: no reference
+    assert np.isnan(few["sharpness_rel"].to_numpy(zero_copy_only=False)).all()
+    old = with_take_measures(_take(_blurred_take()).drop_columns(["edge_steepness"]), THR)
+    assert old["sharpness_rel"].null_count == old.num_rows
+    assert not score_crops(old, THR).flags[:, REASONS.index("motion_blur")].any()
+
+
+def test_a_spot_missing_where_the_take_shows_it_is_also_occluded():
+    rows = [{"frame_index": f, "eye": e} for f in range(20) for e in ("left", "right")]
+    for r in rows:
+        if r["eye"] == "left" and r["frame_index"] in (3, 4):
+            r |= {"spot_present": False, "spot_area_px": 0.0}
+        if r["eye"] == "right":  # this eye never shows a spot in the take: missing, nothing hides it
+            r |= {"spot_present": False, "spot_area_px": 0.0}
+    table = with_take_measures(_take(rows), THR)
+    v = score_crops(table, THR)
+    left = np.array(table["eye"].to_pylist()) == "left"
+    frames = table["frame_index"].to_numpy()
+    gone = left & np.isin(frames, (3, 4))
+    assert all(v.reasons_of(i) == ["spot_missing", "spot_occluded"] for i in np.nonzero(gone)[0])
+    assert all(v.reasons_of(i) == ["spot_missing"] for i in np.nonzero(~left)[0])
+    assert v.valid[left & ~gone].all()
