@@ -246,8 +246,6 @@ REFINE_MIN_STEP = 0.06  # the limbus step must be at least this share of the pat
 # clean limbi measured 0.08-0.28, blurred or closed eyes 0.03-0.065 (simulated 1080p and 4K takes)
 REFINE_TARGET_RADIUS_PX = 10.0
 REFINE_SEARCH_RADII = 0.35
-TRACKED_FIT_RADII = 0.2  # search window of the fit on tracked frames, in iris radii
-TRACKED_FIT_RADIUS_RANGE = (0.93, 1.08)  # radii sampled there (the take's radius is known)
 REFINE_RADII = (0.85, 1.25)  # radii searched, as shares of the locator's radius (it errs by about 15 %)
 _REFINE_ANGLES = np.radians(np.r_[np.linspace(-40, 40, 17), np.linspace(140, 220, 17)])
 
@@ -558,7 +556,6 @@ class FinderStats:
     drift_failures: int = 0
     max_drift_radii: float = 0.0
     refined: int = 0
-    refined_tracked: int = 0
 
 
 class EyeFinder:
@@ -670,23 +667,8 @@ class EyeFinder:
             if hit is None:
                 return None
             xd, yd = orient.to_display(hit[0], hit[1])
-            moved = eye.moved(xd - eye.x_px, yd - eye.y_px, hit[2])
-            eyes[name] = self._refine_tracked(frame, moved)
+            eyes[name] = eye.moved(xd - eye.x_px, yd - eye.y_px, hit[2])
         return FrameEyes(True, self.state.face_score, False, eyes)
-
-    def _refine_tracked(self, frame: DecodedFrame, eye: EyeState) -> EyeState:
-        """The tracked eye re-centred on its limbus by a small fit (a window of TRACKED_FIT_RADII, the
-        take's radius): the template follows the eye's surroundings, lids and skin included, while the iris
-        turns within them, by up to half a radius between two detections of a 4K take."""
-        if eye.radius_px < REFINE_MIN_RADIUS_PX:
-            return eye
-        fit = fit_limbus_once(
-            frame, eye, eye.radius_px, search_radii=TRACKED_FIT_RADII, radius_range=TRACKED_FIT_RADIUS_RANGE
-        )
-        if fit is None or not fit[3]:
-            return eye
-        self.stats.refined_tracked += 1
-        return replace(eye, x_px=fit[0], y_px=fit[1])
 
     def _check_drift(self, predicted: FrameEyes, found: FrameEyes) -> None:
         drift = max(
