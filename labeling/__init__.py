@@ -6,7 +6,8 @@ Public face:
   (LABEL_SCHEMA) for every ingested ok take, incrementally; :func:`label_take` is the per-take function.
 * :func:`read_labels`, :func:`label_shards`: read them back (join crops on take_id, frame_index, eye).
 * :func:`score_crops` -> :class:`Validity`: scores and reasons for crop measurements (a table or one crop),
-  with :class:`Thresholds` from :func:`thresholds_from_protocol`.
+  with :class:`Thresholds` from :func:`thresholds_from_protocol`; :func:`with_take_measures` first adds
+  the measures relative to the take (a whole take's crop rows).
 * :func:`calibrate` -> :class:`Calibration`: fit thresholds to a hand-labelled CSV.
 * :func:`write_report`: the self-contained HTML validity report.
 """
@@ -32,6 +33,7 @@ from labeling.validity import (  # noqa: E402
     parse_overrides,
     score_crops,
     thresholds_from_protocol,
+    with_take_measures,
 )
 
 
@@ -61,6 +63,7 @@ __all__ = [
     "read_hand_labels",
     "read_labels",
     "score_crops",
+    "with_take_measures",
     "thresholds_from_protocol",
     "write_report",
 ]
