@@ -104,10 +104,10 @@ def main() -> int:
                 all_grow &= grows
                 summary += [(source.name, seed, *r) for r in rows]
         print("\nLOffset by row (m), every study and training seed:")
-        print(f"{'study':28s} {'seed':>4s} {'model':10s} {'pos err':>7s}  LOffset row 1..n   grows")
+        print(f"{'study':28s} {'seed':>4s} {'model':16s} {'pos err':>7s}  LOffset row 1..n   grows")
         for name, seed, model, pos, lo, grows in summary:
             lo_s = " / ".join(f"{v:.3f}" for v in lo)
-            print(f"{name:28s} {seed:4d} {model:10s} {pos:7.3f}  {lo_s}   {grows}")
+            print(f"{name:28s} {seed:4d} {model:16s} {pos:7.3f}  {lo_s}   {grows}")
         print(
             f"\nvgg16 beats the mean predictor everywhere: {all_beat}; its LOffset grows everywhere: {all_grow}"
         )

@@ -6,9 +6,10 @@ The study is `make demo`'s (the demo protocol at its own 1920x1080, 2 s takes; 2
 training is the `demo` preset, so the test checks what the demo shows. CISKIT_E2E_SEED picks another
 simulation seed.
 
-LOffset growth is fragile at this size (docs/training.md, "Measured"): it held on study seed 7
-(0.53 / 0.61 / 0.62 m) and not on seed 8 (0.70 / 0.61 / 0.66 m), so that test is a non-strict xfail that
-reports the figures; beating the mean predictor, overall and in both edge rows, held on both.
+LOffset growth is fragile at this size (docs/training.md, "Measured"): with the demo preset it grew from
+row 1 to row 3 in 4 of 6 runs (simulation seeds 7 and 8, training seeds 0 and 1; not on seed 9), so that
+test is a non-strict xfail that prints the figures; on this study (seed 7) it held: 0.527 / 0.616 /
+0.654 m. Beating the mean predictor, overall and in both edge rows, held in all 6.
 """
 
 from __future__ import annotations
@@ -76,7 +77,7 @@ def test_short_cpu_training_beats_the_mean_predictor(evaluated):
     assert lo[0] < lo_mean[0] and lo[-1] < lo_mean[-1], f"LOffset vgg16 {lo}, mean {lo_mean}"
 
 
-@pytest.mark.xfail(strict=False, reason="held on study seed 7, not on seed 8 (docs/training.md)")
+@pytest.mark.xfail(strict=False, reason="held in 4 of 6 demo runs, not on study seed 9 (docs/training.md)")
 def test_loffset_grows_with_distance(evaluated, study):
     _, metrics, report = evaluated
     from training import DatasetSource
