@@ -39,7 +39,6 @@ log = logging.getLogger(__name__)
 DETECT_SIDE_PX = 960  # long side of the copy the locator sees
 TRACK_RADIUS_PX = 8.0  # the tracker works at the pyramid level where the iris radius is about this
 TRACK_MIN_SCORE = 0.80  # a weaker normalised correlation means the eye changed (blink, blur): re-detect
-WEAK_REDETECT_GAP = 3  # frames: a weak match re-detects at most this often
 TRACK_TOLERANCE_RADII = 0.15  # tracking drift, in iris radii, above which detections come more often
 RADIUS_MEDIAN_OF = 5  # the crop radius is the median of an eye's last few detections
 
@@ -368,6 +367,13 @@ def fit_limbus_once(
         k_r = int(np.abs(radii[1:-1] - (prior_radius_px or r) * fs).argmin())
         step[:, k_r] = steps[:, k_r, int(visible.argmax())]
     score = step.max(axis=1)
+    if opening is not None:
+        # the centre of an iris that shows between the lids lies between them: a circle centred on a lid or
+        # beyond fits the lid's dark line (measured on simulated takes: the worst eye-centre errors, 4K 5.4 %
+        # -> 3.4 % and 1080p 5.3 % -> 4.9 % of the inter-ocular distance; medians unchanged)
+        ix_c = np.clip(np.round(gx.reshape(-1)).astype(int), 0, n - 1)
+        iy_c = np.clip(np.round(gy.reshape(-1)).astype(int), 0, n - 1)
+        score = np.where(opening[iy_c, ix_c] > 0, score, -np.inf)
     k = int(score.argmax())
     lo, hi = np.percentile(sp, (10, 90))
     if score[k] < REFINE_MIN_STEP * max(float(hi - lo), 1e-6):
@@ -526,6 +532,8 @@ def _parabola(res: np.ndarray, px: int, py: int, axis: int) -> float:
         a, b, c = res[py, i - 1], res[py, i], res[py, i + 1]
     else:
         a, b, c = res[i - 1, px], res[i, px], res[i + 1, px]
+    if not (np.isfinite(a) and np.isfinite(c)):
+        return 0.0  # a neighbour ruled out (off the lid opening): no sub-pixel shift towards it
     denom = a - 2 * b + c
     return float(np.clip(0.5 * (a - c) / denom, -0.5, 0.5)) if denom < 0 else 0.0
 
@@ -585,10 +593,10 @@ class EyeFinder:
         weak = predicted is None or any(
             e.track_score is None or e.track_score < TRACK_MIN_SCORE for e in predicted.eyes.values()
         )
-        # a weak match right after a detection is the same blink or blur that the detection just saw: keep
-        # tracking through it rather than detecting on every frame of it
-        soon = predicted is not None and self.since + 1 < WEAK_REDETECT_GAP
-        if not due and predicted is not None and (not weak or soon):
+        # a weak match re-detects on every frame of it: a tracked frame carries the last detection's lids,
+        # openness and blink score, so tracking through a blink would hide it (eye_closed recall fell from
+        # 1.0 to 0.8 when weak matches re-detected only every third frame)
+        if not due and not weak and predicted is not None:
             self.since += 1
             self.stats.tracked += 1
             self.state = predicted
