@@ -259,6 +259,8 @@ def _crop_rows(
         "spot_bbox": [[0.0, 0.0, float(side), float(side)]] * n,
         "spot_under_lid": np.zeros(n, np.float32),
         "spot_edge_cut": np.zeros(n, np.float32),
+        "spot_hidden": np.zeros(n, np.float32),
+        "edge_steepness": [[4.0, 4.0, 4.0, 4.0]] * n,
     }
     hl = fspec.highlight
     labels: dict[str, Any] = {

@@ -179,6 +179,8 @@ def make_fixture(root: Path, n_takes: int = 2, frames: int = FRAMES, label: bool
                         "spot_bbox": [28.0, 27.0, 36.0, 33.0],
                         "spot_under_lid": 0.0,
                         "spot_edge_cut": 0.0,
+                        "spot_hidden": 0.0,
+                        "edge_steepness": [6.0, 6.5, 7.0, 7.5],
                     }
                 )
         table = _fill(CROP_SCHEMA, crop_rows)
