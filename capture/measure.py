@@ -19,6 +19,8 @@ EDGE_SIGMA_PX = 0.3  # Gaussian pre-smoothing (native pixels) so sensor noise do
 OVER_LEVEL = 0.98  # luma at or above: saturated
 UNDER_LEVEL = 0.02  # luma at or below: crushed to black
 SPOT_MIN_CONTRAST = 0.25  # (peak - iris level) / peak: how far the spot must stand above the iris around it
+BIG_SPOT_PEAK_SHARE = 0.9  # pixels this close to the peak belong to the spot ...
+BIG_SPOT_MIN_SHARE = 0.2  # ... and a spot holding this share of the opening is judged on its lower quartile
 SPOT_DISC = 0.97  # the spot is searched within this share of the limbus radius (the sclera starts beyond)
 SPOT_LEVEL_PCT = 75.0  # the iris level: this percentile of the luma in the opening within SPOT_DISC
 SURROUND_PCT = 95.0  # the bright end of the diffuse surround: this percentile of the crop beyond 1.1 radii
@@ -198,8 +200,19 @@ def _find_spot(luma: np.ndarray, lids_crop_px: tuple[np.ndarray, np.ndarray] | N
     # the bright part of the iris (its upper quartile): a dark occluder or the pupil does not lower it
     # ranks on every other pixel and row: the same statistic at a quarter of the cost
     sub = luma[::2, ::2]
-    level = _rank(sub[level_mask[::2, ::2].view(bool)], SPOT_LEVEL_PCT)
+    opening_vals = sub[level_mask[::2, ::2].view(bool)]
+    level = _rank(opening_vals, SPOT_LEVEL_PCT)
     _, peak, _, peak_xy = cv2.minMaxLoc(luma, mask=search)
+    # a spot that covers more than a quarter of the opening (close to a big window) is its own upper
+    # quartile: judge it against the iris's lower quartile when a big share of the opening is as bright as
+    # the peak (a bright patch of iris texture is neither that large nor, below, above the sclera)
+    if (
+        peak > 0
+        and (peak - level) / peak < SPOT_MIN_CONTRAST
+        and np.count_nonzero(opening_vals >= BIG_SPOT_PEAK_SHARE * peak)
+        >= BIG_SPOT_MIN_SHARE * opening_vals.size
+    ):
+        level = _rank(opening_vals, 100.0 - SPOT_LEVEL_PCT)
     if peak <= 0 or (peak - level) / peak < SPOT_MIN_CONTRAST:
         return None
     # a light's reflection outshines everything diffuse around the eye (sclera, lids, skin): the bright end
