@@ -292,9 +292,6 @@ def fit_limbus_once(
     frame: DecodedFrame,
     eye: EyeState,
     prior_radius_px: float | None = None,
-    *,
-    search_radii: float = REFINE_SEARCH_RADII,
-    radius_range: tuple[float, float] = REFINE_RADII,
 ) -> tuple[float, float, float, bool] | None:
     """(x, y, horizontal radius, inside) of the best limbus circle near ``eye``, in display pixels; None
     when no circle has a trustworthy edge. ``inside``: the best centre is not on the search window's border.
@@ -323,8 +320,8 @@ def fit_limbus_once(
     fs = n / patch.shape[0]
     cx0, cy0 = (eye.x_px - x0 + 0.5) * fs - 0.5, (eye.y_px - y0 + 0.5) * fs - 0.5
     rs = r * fs
-    offs = np.arange(-search_radii * rs, search_radii * rs + 1e-6, 0.5)
-    radii = np.arange(radius_range[0] * rs, radius_range[1] * rs, 0.5)
+    offs = np.arange(-REFINE_SEARCH_RADII * rs, REFINE_SEARCH_RADII * rs + 1e-6, 0.5)
+    radii = np.arange(REFINE_RADII[0] * rs, REFINE_RADII[1] * rs, 0.5)
     ca, sa = np.cos(_REFINE_ANGLES), np.sin(_REFINE_ANGLES)
     gx, gy = np.meshgrid(offs + cx0, offs + cy0)
     cx, cy = gx.reshape(-1, 1, 1), gy.reshape(-1, 1, 1)
