@@ -23,7 +23,7 @@ REPO = Path(__file__).resolve().parents[1]
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
-from capture.records import CROP_SCHEMA, TAKE_SCHEMA  # noqa: E402
+from capture.records import CROP_SCHEMA, TAKE_SCHEMA, planned_take_columns  # noqa: E402
 from labeling import label_work_dir  # noqa: E402
 from protocols import load_protocol, plan_takes  # noqa: E402
 
@@ -36,26 +36,12 @@ def write_work_dir(work: Path, takes: int, frames: int, jpeg_kb: float, seed: in
     n = frames * 2
     for i in range(takes):
         t = plan[i % len(plan)]
-        take_id = t.take_id if i < len(plan) else f"{t.take_id}"
+        take_id = t.take_id
         sess = session if i < len(plan) else f"S{1 + i // len(plan):02d}-D2"
         take = {f.name: None for f in TAKE_SCHEMA}
+        take |= planned_take_columns(proto, t, sess, sess.split("-")[0], 1.7)
         take |= {
-            "session_id": sess,
-            "subject": sess.split("-")[0],
-            "height_m": 1.7,
-            "field": t.field,
-            "protocol": proto.ref,
-            "take_id": take_id,
-            "kind": t.kind,
-            "region_row": t.region_row,
-            "region_col": t.region_col,
-            "position": t.position,
-            "yaw_deg": t.yaw_deg,
-            "pitch_deg": t.pitch_deg,
-            "roll_deg": 0.0,
-            "video_path": t.video_file,
             "video_sha256": f"{i:064x}",
-            "apriltag_path": t.apriltag_file,
             "phone_pose_ok": True,
             "status": "ok",
             "ingest_version": "bench",

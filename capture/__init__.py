@@ -4,8 +4,8 @@ Public face (imported lazily, so ``import capture`` stays cheap for the CLI):
 
 * session contract: :func:`load_session`, :class:`Session`, :class:`SessionError`, :class:`ConsentError`,
   :func:`check_coverage`;
-* records: ``TAKE_SCHEMA``, ``CROP_SCHEMA``, ``ERROR_SCHEMA``, ``CROP_IRIS_RADII``, ``EYES`` and the
-  :class:`CaptureError` family;
+* records: ``TAKE_SCHEMA``, ``CROP_SCHEMA``, ``ERROR_SCHEMA``, ``CROP_IRIS_RADII``, ``EYES``,
+  :func:`planned_take_columns` and the :class:`CaptureError` family;
 * ingest: :func:`plan_ingest`, :func:`ingest_take`, :func:`write_session_errors`, :func:`record_crash`,
   :class:`IngestOptions`, :class:`IngestPlan`, :class:`TakeJob`, :class:`TakeOutcome`;
 * work-dir readers: :func:`read_takes`, :func:`read_errors`, :func:`crop_shards`, :func:`read_crops`;
@@ -96,6 +96,7 @@ if TYPE_CHECKING:  # real imports for type checkers; at run time names load on f
         LocatorError,
         PhonePoseError,
         ProbeError,
+        planned_take_columns,
     )
     from capture.session import (
         ConsentError,
@@ -143,6 +144,7 @@ _EXPORTS = {
         "LocatorError",
         "PhonePoseError",
         "ProbeError",
+        "planned_take_columns",
     ],
     "capture.ingest": [
         "INGEST_VERSION",
@@ -229,6 +231,7 @@ __all__ = [
     "load_session",
     "measure_crop",
     "plan_ingest",
+    "planned_take_columns",
     "probe_video",
     "read_board_yaml",
     "read_camera_yaml",

@@ -28,7 +28,7 @@ from capture.crops import crop_video
 from capture.eyes import default_model_path
 from capture.phone_pose import PhonePose, estimate_phone_pose
 from capture.probe import VideoProbe, probe_video, require_conforming, sha256_file
-from capture.records import ERROR_SCHEMA, TAKE_SCHEMA, CaptureError, DecodeError
+from capture.records import ERROR_SCHEMA, TAKE_SCHEMA, CaptureError, DecodeError, planned_take_columns
 from capture.session import ConsentError, SessionError, load_session, read_session_info, scan_takes
 from capture.workdir import calibration_dir, crops_path, errors_path, take_path
 from protocols import PlannedTake, Protocol, atomic_path, load_protocol
@@ -478,23 +478,17 @@ def _finish(job: TakeJob, st: _TakeState, status: str, error: str | None) -> Non
 def take_row(job: TakeJob, st: _TakeState, status: str, error: str | None) -> dict:
     t, p, pose = job.planned, st.probe, st.pose
     have_pose = pose is not None and pose.R_world is not None
-    return {
-        "session_id": job.session_id,
-        "subject": job.subject,
-        "height_m": job.height_m,
-        "field": t.field,
-        "protocol": job.protocol.ref,
-        "take_id": t.take_id,
-        "kind": t.kind,
-        "region_row": t.region_row,
-        "region_col": t.region_col,
-        "position": t.position,
-        "yaw_deg": t.yaw_deg,
-        "pitch_deg": t.pitch_deg,
-        "roll_deg": job.protocol.poses.roll_deg,
-        "video_path": job.video_rel,
+    planned = planned_take_columns(
+        job.protocol,
+        t,
+        job.session_id,
+        job.subject,
+        job.height_m,
+        video_path=job.video_rel,
+        apriltag_path=job.apriltag_rel,
+    )
+    return planned | {
         "video_sha256": st.video_sha256,
-        "apriltag_path": job.apriltag_rel,
         "apriltag_sha256": st.apriltag_sha256,
         "codec": p.codec if p else None,
         "bit_depth": p.bit_depth if p else None,

@@ -6,7 +6,12 @@ orientation (after rotation), in full-resolution pixels; crop coordinates are in
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any
+
 import pyarrow as pa
+
+if TYPE_CHECKING:
+    from protocols import PlannedTake, Protocol
 
 SCHEMA_VERSION = 1
 
@@ -54,6 +59,39 @@ TAKE_SCHEMA = pa.schema(
         pa.field("ingest_version", pa.string(), nullable=False),
     ]
 )
+
+
+def planned_take_columns(
+    protocol: Protocol,
+    take: PlannedTake,
+    session_id: str,
+    subject: str,
+    height_m: float,
+    *,
+    video_path: str | None = None,
+    apriltag_path: str | None = None,
+) -> dict[str, Any]:
+    """The TAKE_SCHEMA columns that the plan and the session fix before any file is read: the take's
+    identity, its labels (region, position, head pose) and its files (relative to the session folder; by
+    default the plan's names). Ingest, the synthetic work dirs and the tests build take rows from this."""
+    return {
+        "session_id": session_id,
+        "subject": subject,
+        "height_m": height_m,
+        "field": take.field,
+        "protocol": protocol.ref,
+        "take_id": take.take_id,
+        "kind": take.kind,
+        "region_row": take.region_row,
+        "region_col": take.region_col,
+        "position": take.position,
+        "yaw_deg": take.yaw_deg,
+        "pitch_deg": take.pitch_deg,
+        "roll_deg": protocol.poses.roll_deg,
+        "video_path": take.video_file if video_path is None else video_path,
+        "apriltag_path": take.apriltag_file if apriltag_path is None else apriltag_path,
+    }
+
 
 # One row per frame and eye: where the eye is, its crop, and the measurements labelling needs.
 CROP_SCHEMA = pa.schema(

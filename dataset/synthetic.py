@@ -20,7 +20,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import simplejpeg
 
-from capture.records import CROP_SCHEMA, ERROR_SCHEMA, TAKE_SCHEMA
+from capture.records import CROP_SCHEMA, ERROR_SCHEMA, TAKE_SCHEMA, planned_take_columns
 from labeling import LABEL_SCHEMA, REASONS
 from protocols import PlannedTake, Protocol, load_protocol, plan_takes
 
@@ -159,23 +159,9 @@ def _take_row(
     proto: Protocol, sid: str, subject: str, height: float, take: PlannedTake, failed: bool
 ) -> dict[str, Any]:
     row: dict[str, Any] = {f.name: None for f in TAKE_SCHEMA}
+    row.update(planned_take_columns(proto, take, sid, subject, height))
     row.update(
-        session_id=sid,
-        subject=subject,
-        height_m=height,
-        field=take.field,
-        protocol=proto.ref,
-        take_id=take.take_id,
-        kind=take.kind,
-        region_row=take.region_row,
-        region_col=take.region_col,
-        position=take.position,
-        yaw_deg=take.yaw_deg,
-        pitch_deg=take.pitch_deg,
-        roll_deg=proto.poses.roll_deg,
-        video_path=take.video_file,
         video_sha256=_hex("video", sid, take.take_id),
-        apriltag_path=take.apriltag_file,
         apriltag_sha256=_hex("tag", sid, take.take_id),
         phone_pose_ok=not failed,
         status="failed" if failed else "ok",

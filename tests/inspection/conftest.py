@@ -18,7 +18,7 @@ import pyarrow.parquet as pq
 import pytest
 import simplejpeg
 
-from capture.records import CROP_SCHEMA, TAKE_SCHEMA
+from capture.records import CROP_SCHEMA, TAKE_SCHEMA, planned_take_columns
 from capture.session import Consent, SessionInfo, write_session_info, write_takes_table
 from protocols import load_protocol, plan_takes
 
@@ -104,23 +104,8 @@ def make_fixture(root: Path, n_takes: int = 2, frames: int = FRAMES, label: bool
         )
         # The rear camera looks at the wall (-z in the world): camera z = world -z, y down = world -y.
         r_world = rot_y(10.0 * k) @ np.diag([1.0, -1.0, -1.0])
-        row = {
-            "session_id": SESSION_ID,
-            "subject": SUBJECT,
-            "height_m": HEIGHT_M,
-            "field": "D2",
-            "protocol": proto.ref,
-            "take_id": t.take_id,
-            "kind": t.kind,
-            "region_row": t.region_row,
-            "region_col": t.region_col,
-            "position": t.position,
-            "yaw_deg": t.yaw_deg,
-            "pitch_deg": t.pitch_deg,
-            "roll_deg": 0.0,
-            "video_path": t.video_file,
+        row = planned_take_columns(proto, t, SESSION_ID, SUBJECT, HEIGHT_M) | {
             "video_sha256": "ab" * 32,
-            "apriltag_path": t.apriltag_file,
             "apriltag_sha256": "cd" * 32,
             "codec": "h264",
             "bit_depth": 8,

@@ -16,7 +16,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from capture.records import CROP_SCHEMA, TAKE_SCHEMA
+from capture.records import CROP_SCHEMA, TAKE_SCHEMA, planned_take_columns
 from protocols import load_protocol, plan_takes
 
 # Measurements of a clean crop: every reason well clear of the demo thresholds.
@@ -55,23 +55,8 @@ def crop_jpeg(value: int = 128, px: int = 64) -> bytes:
 def take_row(session_id: str, take_id: str, protocol: str = "demo", **over: Any) -> dict[str, Any]:
     proto = load_protocol(protocol)
     planned = {t.take_id: t for t in plan_takes(proto)}[take_id]
-    row = {
-        "session_id": session_id,
-        "subject": session_id.split("-")[0],
-        "height_m": 1.72,
-        "field": planned.field,
-        "protocol": proto.ref,
-        "take_id": take_id,
-        "kind": planned.kind,
-        "region_row": planned.region_row,
-        "region_col": planned.region_col,
-        "position": planned.position,
-        "yaw_deg": planned.yaw_deg,
-        "pitch_deg": planned.pitch_deg,
-        "roll_deg": 0.0,
-        "video_path": planned.video_file,
+    row = planned_take_columns(proto, planned, session_id, session_id.split("-")[0], 1.72) | {
         "video_sha256": "ab" * 32,
-        "apriltag_path": planned.apriltag_file,
         "apriltag_sha256": "cd" * 32,
         "codec": "h264",
         "bit_depth": 8,
