@@ -28,6 +28,7 @@ import cv2
 import numpy as np
 
 from capture.decode import DecodedFrame, Orientation
+from capture.measure import aperture_mask
 from capture.records import EYES, LocatorError
 
 # MediaPipe's C++ logging (glog) prints many lines per take on stderr; it reads this once, when mediapipe is
@@ -352,7 +353,7 @@ def fit_limbus_once(
         share = v.mean(axis=3)
         steps = (d * v).sum(axis=3) / np.maximum(v.sum(axis=3), 1.0)
         steps[share < OPEN_ARC_MIN_SHARE] = -1.0  # an arc almost all under the lids supports nothing
-    visible = _arcs_in_opening(eye, x0, y0, fs, n, cx0, cy0, rs, ca, sa, opening)
+    visible = _arcs_in_opening(n, cx0, cy0, rs, ca, sa, opening)
     if not visible.any():
         return None
     if visible.all():
@@ -422,20 +423,14 @@ def _opening_mask(eye: EyeState, x0: int, y0: int, fs: float, n: int) -> np.ndar
     (the margin's own dark line is lid); None without lids."""
     if eye.upper_lid.size == 0 or eye.lower_lid.size == 0:
         return None
-    poly = (np.vstack([eye.upper_lid, eye.lower_lid[::-1]]) - (x0, y0) + 0.5) * fs - 0.5
-    mask = np.zeros((n, n), np.uint8)
-    cv2.fillPoly(mask, [np.round(poly * 16).astype(np.int32)], 1, lineType=cv2.LINE_8, shift=4)
-    return cv2.erode(mask, _CROSS3)
+    upper, lower = ((lid - (x0, y0) + 0.5) * fs - 0.5 for lid in (eye.upper_lid, eye.lower_lid))
+    return cv2.erode(aperture_mask((upper, lower), n).view(np.uint8), _CROSS3)
 
 
 _CROSS3 = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
 
 
 def _arcs_in_opening(
-    eye: EyeState,
-    x0: int,
-    y0: int,
-    fs: float,
     n: int,
     cx: float,
     cy: float,
@@ -603,24 +598,24 @@ class EyeFinder:
         found = self._refine(frame, self.locator.detect(small_copy(frame), orient.display_size))
         self.stats.detections += 1
         self.since = 0
-        if found.face_found and predicted is not None and not weak:
+        tracking_held = predicted is not None and not weak
+        if found.face_found and tracking_held:
+            assert predicted is not None
             found = _keep_tracked_where_unrefined(predicted, found)
             self._check_drift(predicted, found)
         elif not found.face_found:
             self.interval = max(1, self.every_n // 6)  # look again soon, but not on every faceless frame
         self.state = found
-        if not found.face_found:
-            self.trackers = {}
-        else:
+        fresh = self._start_trackers(frame, found) if found.face_found else {}
+        if tracking_held:
             # an eye whose fit failed (blurred, half closed) keeps its old template: one cut from a blurred
             # frame matches the sharp frames after it badly (tracking went 0.8 radii off on a 4K take)
-            fresh = self._start_trackers(frame, found)
-            kept = {
+            fresh |= {
                 name: self.trackers[name]
                 for name, eye in found.eyes.items()
-                if not eye.refined and name in self.trackers and predicted is not None and not weak
+                if not eye.refined and name in self.trackers
             }
-            self.trackers = fresh | kept
+        self.trackers = fresh
         return found
 
     def _refine(self, frame: DecodedFrame, found: FrameEyes) -> FrameEyes:
