@@ -32,7 +32,8 @@ from capture.records import CROP_IRIS_RADII, CROP_SCHEMA, EYES, LIMBUS_RADIUS_MM
 DEFAULT_CROP_PX = 128
 DEFAULT_JPEG_QUALITY = 90
 _MARGIN_PX = 3  # extra stored pixels around the box so the bilinear warp never reads outside it
-NATIVE_MAX_PX = 160  # native-resolution patches larger than this are area-averaged down to it
+NATIVE_MAX_PX = 160
+DECODE_PREFETCH = 4  # native-resolution patches larger than this are area-averaged down to it
 
 
 @dataclass(frozen=True)
@@ -251,6 +252,7 @@ def crop_video(
     jpeg_quality: int = DEFAULT_JPEG_QUALITY,
     model_path: str | None = None,
     decode_threads: int = 0,
+    prefetch: int = DECODE_PREFETCH,
 ) -> CropRows:
     """Decode ``video`` once: find both eyes per frame, cut, encode and measure their crops.
 
@@ -270,7 +272,7 @@ def crop_video(
     # cycles the decoder leaves idle instead of holding up the next frame; at most _PENDING crops wait.
     finishing: list[tuple[int, Future[tuple[bytes, CropMeasures]]]] = []
     with ThreadPoolExecutor(max_workers=1, thread_name_prefix="crop-finish") as pool:
-        for frame in iter_frames(video, threads=decode_threads):
+        for frame in iter_frames(video, threads=decode_threads, prefetch=prefetch):
             found = finder.locate(frame)
             iod = found.inter_ocular_px
             tracked = not found.detected

@@ -9,9 +9,12 @@ and points are rotated, never 4K frames. Memory is bounded by the decoder's few 
 from __future__ import annotations
 
 import logging
-from collections.abc import Iterator
+import queue
+import threading
+from collections.abc import Generator, Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import cast
 
 import av
 import numpy as np
@@ -153,12 +156,77 @@ def plane_view(frame: av.VideoFrame, index: int, dtype: type[np.generic]) -> np.
     return buf.reshape(plane.height, plane.line_size // item)[:, : plane.width]
 
 
-def iter_frames(path: Path | str, *, threads: int = 0, thread_type: str = "AUTO") -> Iterator[DecodedFrame]:
+def iter_frames(
+    path: Path | str, *, threads: int = 0, thread_type: str = "AUTO", prefetch: int = 0
+) -> Generator[DecodedFrame, None, None]:
     """Decode ``path`` frame by frame; raise :class:`DecodeError` (reason ``decode_error``) when it breaks.
 
     ``threads`` 0 lets FFmpeg choose; ``thread_type`` AUTO uses frame and slice threads (the fast path).
+    ``prefetch`` > 0 decodes on a thread of its own, up to that many frames ahead of the consumer: FFmpeg's
+    frame threads only run as far ahead as they have packets, so a consumer that spends a while on one
+    frame (a face detection) otherwise leaves them idle. Frames then stay valid while referenced (each
+    holds its own reference to the decoder's buffer); memory grows by ``prefetch`` frames.
     """
-    path = Path(path)
+    frames = _decode_frames(Path(path), threads, thread_type)
+    if prefetch > 0:
+        frames = _prefetched(frames, prefetch)
+    return frames
+
+
+class _Raised:
+    """An exception of the decode thread, handed to the consumer in order."""
+
+    def __init__(self, exc: BaseException):
+        self.exc = exc
+
+
+_END = object()
+
+
+def _prefetched(frames: Iterator[DecodedFrame], depth: int) -> Generator[DecodedFrame, None, None]:
+    """``frames`` pulled on a daemon thread into a queue of ``depth``; errors surface in order. Closing
+    the consumer stops the thread (it finishes the frame it is decoding, then closes the container)."""
+    slots: queue.Queue[object] = queue.Queue(maxsize=depth)
+    stop = threading.Event()
+
+    def put(item: object) -> bool:
+        while not stop.is_set():
+            try:
+                slots.put(item, timeout=0.05)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def produce() -> None:
+        try:
+            for frame in frames:
+                if not put(frame):
+                    break
+        except BaseException as exc:  # noqa: BLE001 - re-raised in the consumer's thread
+            put(_Raised(exc))
+        finally:
+            close = getattr(frames, "close", None)
+            if close is not None:
+                close()  # the container closes on this thread, the one that decoded from it
+            put(_END)
+
+    worker = threading.Thread(target=produce, name="decode-prefetch", daemon=True)
+    worker.start()
+    try:
+        while True:
+            item = slots.get()
+            if item is _END:
+                return
+            if isinstance(item, _Raised):
+                raise item.exc
+            yield cast(DecodedFrame, item)
+    finally:
+        stop.set()
+        worker.join()
+
+
+def _decode_frames(path: Path, threads: int, thread_type: str) -> Generator[DecodedFrame, None, None]:
     try:
         container = av.open(str(path))
     except av.error.FFmpegError as exc:

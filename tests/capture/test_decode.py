@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import threading
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from capture.decode import Orientation, iter_frames
+from capture.records import DecodeError
 from tests.capture.ingest_media import encode_video
 
 
@@ -62,3 +64,32 @@ def test_rotation_is_reported_not_applied(tmp_path: Path) -> None:
     assert f.luma.shape == (180, 320)  # stored pixels
     assert f.orientation.rotation_deg == -90
     assert f.orientation.display_size == (180, 320)
+
+
+def test_prefetched_frames_equal_direct_ones_while_held(tmp_path: Path) -> None:
+    """Frames decoded ahead on the prefetch thread are the same frames, still valid while referenced
+    (every frame is held to the end here, far past the prefetch depth)."""
+    times = [0.0, 0.04, 0.07, 0.12, 0.2, 0.21, 0.3, 0.33, 0.4]
+    path = encode_video(tmp_path / "v.mp4", _frames(len(times)), fps=30, times_s=times)
+    direct = [(f.index, f.time_s, f.luma.copy(), f.planes[2].copy()) for f in iter_frames(path)]
+    held = list(iter_frames(path, prefetch=2))
+    assert [(f.index, f.time_s) for f in held] == [(i, t) for i, t, _, _ in direct]
+    for f, (_, _, y, v) in zip(held, direct, strict=True):
+        assert np.array_equal(f.luma, y) and np.array_equal(f.planes[2], v)
+
+
+def test_prefetch_raises_decode_errors_in_the_consumer(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.mp4"
+    bad.write_bytes(b"not a video at all" * 100)
+    with pytest.raises(DecodeError) as err:
+        next(iter_frames(bad, prefetch=3))
+    assert err.value.reason == "unreadable" and str(bad) in str(err.value)
+
+
+def test_closing_a_prefetched_iterator_stops_its_thread(tmp_path: Path) -> None:
+    path = encode_video(tmp_path / "v.mp4", _frames(12), fps=30)
+    frames = iter_frames(path, prefetch=2)
+    assert next(frames).index == 0
+    assert any(t.name == "decode-prefetch" for t in threading.enumerate())
+    frames.close()
+    assert not any(t.name == "decode-prefetch" for t in threading.enumerate())
