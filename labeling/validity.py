@@ -34,7 +34,7 @@ from labeling import LabelingError
 from labeling.schema import REASONS
 
 # Bump when a score's definition changes: it is part of the thresholds hash, so old labels are redone.
-SCORING_VERSION = 3
+SCORING_VERSION = 4  # 4: an eye narrower than it usually is in its take does not judge the frame's blur
 
 # Which thresholds feed each reason (names are protocols.loader.VALIDITY_KEYS); calibration fits these.
 REASON_THRESHOLDS: dict[str, tuple[str, ...]] = {
@@ -68,7 +68,7 @@ TAKE_RELATIVE_SHARPNESS = "sharpness_rel"
 TAKE_SPOT_SHARE = "spot_share"
 USUAL_SPOT_SHARE = 0.2  # a spot seen on at least this share of an eye's open crops exists for the take's pose
 # Thresholds that shape the derived measures but are not compared with a measurement of their own.
-DERIVATION_THRESHOLDS = ("blur_openness_min", "motion_blur_max")
+DERIVATION_THRESHOLDS = ("blur_openness_min", "blur_openness_rel_min", "motion_blur_max")
 
 # Crop measurements the scores read (CROP_SCHEMA names, and the derived sharpness_rel); the take's
 # phone_pose_ok joins them per row.
@@ -326,8 +326,11 @@ def with_take_measures(crops: pa.Table, thresholds: Thresholds) -> pa.Table:
     direction, the frame keeps the sharpest of its judged eyes' ratios to their references (a shake or a
     defocus blurs the whole frame, both eyes alike, while a strand or a lid over one eye only takes away
     that eye's edges; and a frame's open eye speaks for a narrow one), and the most blurred direction is
-    taken: ``sharpness_rel = min over directions``, about 1 on a frame as sharp as the take usually is,
-    well under 1 across a blur. Null on frames without a judged eye, for eyes with fewer than
+    taken; an eye speaks for its frame only at ``blur_openness_rel_min`` of its median openness over the
+    take or more (a blink on its way narrows both eyes at once and takes their lids' edges away: on
+    such a frame no eye speaks): ``sharpness_rel = min over directions``, about 1 on a frame as sharp as
+    the take usually is, well under 1 across a blur. Null on frames where no eye speaks, for eyes with
+    fewer than
     MIN_REFERENCE_CROPS judged crops, and when the shard has no ``edge_steepness`` (ingested before it
     existed). So a take that is blurred throughout is caught only by the absolute ``sharpness_min``.
     """
@@ -361,7 +364,11 @@ def with_take_measures(crops: pa.Table, thresholds: Thresholds) -> pa.Table:
             mine = judged & (eye == e)
             if mine.sum() >= MIN_REFERENCE_CROPS:
                 ref = np.median(steep[mine], axis=0)
-                logs[mine] = np.log(steep[mine] / ref)
+                # an eye narrower than it usually is in the take (a blink on its way, a lowered lid) shows
+                # fewer of its edges: it does not speak for the frame's sharpness
+                usual = (eye == e) & (open_ >= thresholds["blur_openness_rel_min"] * np.median(open_[mine]))
+                speaks = mine & usual
+                logs[speaks] = np.log(steep[speaks] / ref)
         frames, inverse = np.unique(frame, return_inverse=True)
         have = np.isfinite(logs[:, 0])
         per_frame = np.full((len(frames), 4), -np.inf)

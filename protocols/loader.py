@@ -30,6 +30,7 @@ VALIDITY_KEYS = {
     "motion_blur_max",
     "sharpness_rel_min",
     "blur_openness_min",
+    "blur_openness_rel_min",
     "openness_min",
     "spot_area_min_px",
     "spot_occluded_max",

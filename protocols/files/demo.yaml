@@ -49,6 +49,7 @@ validity:
   motion_blur_max: 0.9
   sharpness_rel_min: 0.76
   blur_openness_min: 0.5
+  blur_openness_rel_min: 0.85
   openness_min: 0.35
   spot_area_min_px: 6
   spot_occluded_max: 0.3

@@ -61,6 +61,7 @@ validity:
   motion_blur_max: 0.7
   sharpness_rel_min: 0.76  # the frame's edge steepness over the take's own median (labeling.with_take_measures)
   blur_openness_min: 0.5
+  blur_openness_rel_min: 0.85
   openness_min: 0.35
   spot_area_min_px: 6
   spot_occluded_max: 0.25

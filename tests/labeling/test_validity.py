@@ -145,6 +145,31 @@ def test_a_frame_is_as_sharp_as_its_sharpest_judged_eye():
     assert rel.min() > THR["sharpness_rel_min"]
 
 
+def test_a_blink_on_its_way_does_not_pass_for_a_blur():
+    # both eyes narrow together on frames 12-13 (a blink, not yet closed) and lose edges of their own;
+    # frame 30 is a real shake with both eyes at their usual opening
+    rows = _blurred_take(blurred=(30,))
+    for r in rows:
+        r["openness"] = 0.6
+        if r["frame_index"] in (12, 13):
+            r["openness"] = 0.45 if r["eye"] == "left" else 0.5  # both under 0.85 x the take's 0.6
+            # fewer edges, but still over the absolute floor (sharpness_min 1.8): only sharpness_rel could err
+            r["edge_steepness"] = [v * 0.6 for v in r["edge_steepness"]]
+            r["sharpness"] = min(r["edge_steepness"])
+    table = with_take_measures(_take(rows), THR)
+    frames = table["frame_index"].to_numpy()
+    flags = score_crops(table, THR).flags[:, REASONS.index("motion_blur")]
+    assert flags[frames == 30].all()
+    assert not flags[np.isin(frames, (12, 13))].any()
+    # without the relative opening the narrowed eyes would judge the frame, and call it blurred
+    loose = THR.with_overrides({"blur_openness_rel_min": 1e-6, "blur_openness_min": 0.4})
+    assert (
+        score_crops(with_take_measures(_take(rows), loose), loose)
+        .flags[frames == 12, REASONS.index("motion_blur")]
+        .all()
+    )
+
+
 def test_take_measures_need_a_reference():
     few = with_take_measures(_take(_blurred_take(frames=4)), THR)  # 4 crops per eye: no reference
     assert np.isnan(few["sharpness_rel"].to_numpy(zero_copy_only=False)).all()
