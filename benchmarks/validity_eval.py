@@ -21,6 +21,10 @@ the bands are printed with the table:
 * crops the eye locator centred more than LOCATOR_MAX_RADII iris radii off the true iris show neither
   the truth's spot nor its iris: don't care for every reason but eye_closed, eye_out_of_frame and the
   phone pose (counted and printed per seed; the locator is capture.eyes').
+* a second pooled table counts only crops centred within LOCATOR_GOOD_RADII of the true iris (the rest
+  don't care): the measurements where the locator did its job. Between the two bands the search disc
+  holds sclera and lid, and the lid polylines, placed with the same error, cut through the iris or miss
+  the margin, so a spot the lid cuts reads as clear and slivers below the misplaced lid are not searched.
 * eye_out_of_frame: positive when the truth says the eye is out of frame.
 * phone_pose_unknown: positive for every crop of a take whose AprilTag lies partly outside the simulated
   rear-camera photo (the truth record's tag corners), negative otherwise.
@@ -62,6 +66,9 @@ OCC_POS, OCC_NEG = 0.35, 0.15
 MISSING_OCC, MISSING_NEG_OCC = 0.95, 0.5
 SPOT_MIN_FRAME_PX = 1.0
 LOCATOR_MAX_RADII = 0.5  # a crop centred further than this from the true iris is the eye locator's miss
+# crops centred this close to the true iris: the table of these shows the validity measures where the eye
+# locator did its job (its lid polylines are as far off as its centre; both decide the spot reasons)
+LOCATOR_GOOD_RADII = 0.25
 
 
 @dataclass
@@ -174,10 +181,12 @@ def simulate_and_label(seed: int, root: Path, args: argparse.Namespace) -> tuple
     return sim, work, time.perf_counter() - t0
 
 
-def evaluate(sim: Path, work: Path) -> tuple[dict[str, Counts], int, int, int]:
-    """Counts per reason; truth rows without a label row; label rows in all; crops off the true iris."""
+def evaluate(sim: Path, work: Path) -> tuple[dict[str, Counts], dict[str, Counts], int, int, int]:
+    """Counts per reason (all crops; crops within LOCATOR_GOOD_RADII only); truth rows without a label
+    row; label rows in all; crops off the true iris."""
     labels = read_labels(work, columns=["session_id", "take_id", "frame_index", "eye", "reasons"])
     counts = {r: Counts() for r in REASONS}
+    located = {r: Counts() for r in REASONS}
     unlabelled = off_eye = 0
     records: dict[str, dict] = {}
     by_take: dict[tuple[str, str], pa.Table] = {}
@@ -202,10 +211,12 @@ def evaluate(sim: Path, work: Path) -> tuple[dict[str, Counts], int, int, int]:
         t["locator_err_radii"] = _locator_error(work, key, truth, keep)
         off_eye += int((t["locator_err_radii"] > LOCATOR_MAX_RADII).sum())
         record = records.setdefault(key[0], json.loads((sim / "truth" / key[0] / "truth.json").read_text()))
+        good = t["locator_err_radii"] <= LOCATOR_GOOD_RADII
         for reason, (pos, neg) in truth_classes(t, tag_in_photo(record, key[1])).items():
             pred = np.array([reason in rs for rs in reasons], bool)
             counts[reason].add(pred, pos, neg)
-    return counts, unlabelled, labels.num_rows, off_eye
+            located[reason].add(pred, pos & good, neg & good)
+    return counts, located, unlabelled, labels.num_rows, off_eye
 
 
 def _locator_error(work: Path, key: tuple[str, str], truth: pa.Table, keep: np.ndarray) -> np.ndarray:
@@ -322,20 +333,27 @@ def main(argv: list[str] | None = None) -> int:
         f"{SPOT_MIN_FRAME_PX} frame px (present: < {MISSING_NEG_OCC} hidden)"
     )
     pooled = {r: Counts() for r in REASONS}
+    pooled_located = {r: Counts() for r in REASONS}
     with tempfile.TemporaryDirectory(prefix="validity-eval-") as tmp:
         root = args.keep or Path(tmp)
         for seed in args.seeds:
             sim, work, secs = simulate_and_label(seed, root, args)
-            counts, unlabelled, rows, off_eye = evaluate(sim, work)
+            counts, located, unlabelled, rows, off_eye = evaluate(sim, work)
             print_table(
                 f"seed {seed}: {rows} crops labelled, {unlabelled} truth rows without a label, {off_eye} crops "
                 f"centred > {LOCATOR_MAX_RADII} iris radii off the true iris (skipped but for eye_closed; "
                 f"{secs:.0f} s)",
                 counts,
             )
-            for r in REASONS:
-                for f in ("tp", "fp", "fn", "tn", "dont_care"):
-                    setattr(pooled[r], f, getattr(pooled[r], f) + getattr(counts[r], f))
+            for total, part in ((pooled, counts), (pooled_located, located)):
+                for r in REASONS:
+                    for f in ("tp", "fp", "fn", "tn", "dont_care"):
+                        setattr(total[r], f, getattr(total[r], f) + getattr(part[r], f))
+    print_table(
+        f"pooled over {len(args.seeds)} seeds, only crops centred within {LOCATOR_GOOD_RADII} iris radii of the "
+        "true iris (the rest skipped): where the eye locator did its job",
+        pooled_located,
+    )
     print_table(f"pooled over {len(args.seeds)} seeds", pooled)
     short = [
         r
