@@ -63,12 +63,18 @@ class Orientation:
         return self.stored_width, self.stored_height
 
     def to_display(self, x: float, y: float) -> tuple[float, float]:
+        k = self.k
+        if k == 0:  # the common case first: a few calls per frame
+            return x, y
         w, h = self.stored_width - 1, self.stored_height - 1
-        return [(x, y), (y, w - x), (w - x, h - y), (h - y, x)][self.k]
+        return [(x, y), (y, w - x), (w - x, h - y), (h - y, x)][k]
 
     def to_stored(self, x: float, y: float) -> tuple[float, float]:
+        k = self.k
+        if k == 0:
+            return x, y
         w, h = self.stored_width - 1, self.stored_height - 1
-        return [(x, y), (w - y, x), (w - x, h - y), (y, h - x)][self.k]
+        return [(x, y), (w - y, x), (w - x, h - y), (y, h - x)][k]
 
     def stored_from_display_matrix(self) -> np.ndarray:
         """2x3 affine A with stored = A @ (x_d, y_d, 1)."""

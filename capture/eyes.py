@@ -18,6 +18,7 @@ import atexit
 import functools
 import importlib.metadata
 import logging
+import math
 import os
 import threading
 import zipfile
@@ -93,14 +94,20 @@ class EyeState:
     vertical_radius_px: float | None = None  # the locator's vertical iris semi-axis (lids do not shorten it)
 
     def moved(self, dx: float, dy: float, score: float) -> EyeState:
-        return replace(
-            self,
-            x_px=self.x_px + dx,
-            y_px=self.y_px + dy,
-            upper_lid=self.upper_lid + (dx, dy),
-            lower_lid=self.lower_lid + (dx, dy),
-            tracked=True,
-            track_score=score,
+        # the constructor directly, not dataclasses.replace: twice a tracked frame
+        return EyeState(
+            self.eye,
+            self.x_px + dx,
+            self.y_px + dy,
+            self.radius_px,
+            self.openness,
+            self.blink_score,
+            self.upper_lid + (dx, dy),
+            self.lower_lid + (dx, dy),
+            True,
+            score,
+            self.refined,
+            self.vertical_radius_px,
         )
 
 
@@ -350,16 +357,18 @@ def fit_limbus_once(
             opening, mapx.reshape(nc * nr, na), mapy.reshape(nc * nr, na), cv2.INTER_NEAREST
         ).reshape(nc, nr, na)
         v = np.minimum(m[:, 2:], m[:, :-2]).reshape(nc, nr - 2, 2, half_na).astype(np.float32)
-        share = v.mean(axis=3)
-        steps = (d * v).sum(axis=3) / np.maximum(v.sum(axis=3), 1.0)
-        steps[share < OPEN_ARC_MIN_SHARE] = -1.0  # an arc almost all under the lids supports nothing
+        counted = v.sum(axis=3)  # whole numbers: samples inside the opening per arc
+        steps = (d * v).sum(axis=3) / np.maximum(counted, 1.0)
+        # an arc almost all under the lids supports nothing (share of its samples < OPEN_ARC_MIN_SHARE)
+        steps[counted < OPEN_ARC_MIN_SHARE * half_na] = -1.0
     visible = _arcs_in_opening(n, cx0, cy0, rs, ca, sa, opening)
     if not visible.any():
         return None
     if visible.all():
         # a limbus has an edge on both sides; a lid, the pupil or iris texture rarely lines up on both (the
         # weaker side counts most; a little of the stronger one keeps an eye looking into its corner)
-        step = 0.75 * steps.min(axis=2) + 0.25 * steps.max(axis=2)
+        weak, strong = np.minimum(steps[..., 0], steps[..., 1]), np.maximum(steps[..., 0], steps[..., 1])
+        step = 0.75 * weak + 0.25 * strong
     else:
         step = np.full(steps.shape[:2], -np.inf, np.float32)
         k_r = int(np.abs(radii[1:-1] - (prior_radius_px or r) * fs).argmin())
@@ -373,7 +382,7 @@ def fit_limbus_once(
         iy_c = np.clip(np.round(gy.reshape(-1)).astype(int), 0, n - 1)
         score = np.where(opening[iy_c, ix_c] > 0, score, -np.inf)
     k = int(score.argmax())
-    lo, hi = np.percentile(sp, (10, 90))
+    lo, hi = percentiles_linear(sp, (10, 90))
     if score[k] < REFINE_MIN_STEP * max(float(hi - lo), 1e-6):
         return None
     grid = score.reshape(len(offs), len(offs))
@@ -397,12 +406,11 @@ def _paint_out_reflection(patch: np.ndarray) -> np.ndarray:
     """The patch with its corneal reflection (the window's image, brighter than anything else around the
     eye) painted iris-dark: the reflection's edge inside the iris is a dark-to-bright step as strong as the
     limbus, and a big spot near the limbus otherwise pulls the circle onto its own edge."""
-    p10, p80 = np.percentile(patch, (10, 80))
+    p10, p80 = percentiles_linear(patch, (10, 80))
     peak = float(patch.max())
     if peak < p80 + SPOT_OVER_P80:
         return patch
-    bright = (patch > 0.5 * (p80 + peak)).astype(np.uint8)
-    bright = cv2.dilate(bright, np.ones((3, 3), np.uint8))
+    bright = cv2.dilate((patch > 0.5 * (p80 + peak)).astype(np.uint8), np.ones((3, 3), np.uint8))
     out = patch.copy()
     out[bright > 0] = p10
     return out
@@ -524,10 +532,32 @@ def _parabola(res: np.ndarray, px: int, py: int, axis: int) -> float:
         a, b, c = res[py, i - 1], res[py, i], res[py, i + 1]
     else:
         a, b, c = res[i - 1, px], res[i, px], res[i + 1, px]
-    if not (np.isfinite(a) and np.isfinite(c)):
+    if not (math.isfinite(a) and math.isfinite(c)):
         return 0.0  # a neighbour ruled out (off the lid opening): no sub-pixel shift towards it
-    denom = a - 2 * b + c
-    return float(np.clip(0.5 * (a - c) / denom, -0.5, 0.5)) if denom < 0 else 0.0
+    denom = a - 2 * b + c  # in res's own precision (float32 scalars), as before
+    # min/max, not np.clip: the same value, without a ufunc call on a scalar (4 calls a tracked frame)
+    return float(min(max(0.5 * (a - c) / denom, -0.5), 0.5)) if denom < 0 else 0.0
+
+
+def percentiles_linear(values: np.ndarray, pcts: tuple[float, ...]) -> list[float]:
+    """``np.percentile(values, pcts)`` (its default linear method) bit for bit, with one partition and
+    none of its per-call overhead (~0.1 ms a call; two calls per limbus-fit pass). Same formula as
+    NumPy's: index (n - 1) * p / 100, the difference of the two neighbours in the input's precision,
+    interpolated from the nearer end."""
+    flat = values.reshape(-1)
+    n = flat.size
+    picks = []
+    for p in pcts:
+        virtual = (n - 1) * (p / 100)
+        i = min(int(math.floor(virtual)), n - 1)
+        picks.append((i, min(i + 1, n - 1), virtual - i))
+    part = np.partition(flat, sorted({k for i, j, _ in picks for k in (i, j)}))
+    out = []
+    for i, j, t in picks:
+        a, b = part[i], part[j]
+        d = float(b - a)
+        out.append(float(b) - d * (1 - t) if t >= 0.5 else float(a) + d * t)
+    return out
 
 
 def _keep_tracked_where_unrefined(predicted: FrameEyes, found: FrameEyes) -> FrameEyes:

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from capture.decode import iter_frames
-from capture.eyes import EyeFinder, FaceLocator
+from capture.eyes import EyeFinder, FaceLocator, percentiles_linear
 from capture.records import LocatorError
 from tests.capture.ingest_media import encode_video, face_scene, load_face, moving_frames, shift_of
 
@@ -105,3 +105,17 @@ def test_rotated_video_gives_display_coordinates(
     a, _, _ = _run(upright, locator, every_n=1)
     b, _, _ = _run(rotated, locator, every_n=1)
     assert np.abs(a - b).max() < 1.5  # same face, same display coordinates (pixels)
+
+
+def test_percentiles_linear_is_numpys_percentile_bit_for_bit() -> None:
+    """The limbus fit's cheap percentile must not move a single fit: exact equality with np.percentile
+    (ties, tiny and large scales, both ends, odd shapes)."""
+    rng = np.random.default_rng(3)
+    for trial in range(3000):
+        n = int(rng.integers(1, 2500))
+        values = (rng.random(n) * rng.choice([1e-3, 1.0, 1e3])).astype(np.float32)
+        if trial % 3 == 0:
+            values = (np.round(values * 10) / 10).astype(np.float32)
+        pcts = (float(rng.choice([0, 1, 10, 50])), float(rng.choice([80, 90, 99.8, 100])))
+        shaped = values.reshape(-1, 1) if n % 2 else values
+        assert percentiles_linear(shaped, pcts) == list(np.percentile(values, pcts))
