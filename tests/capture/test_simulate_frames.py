@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 
 import av
+import cv2
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
@@ -111,3 +112,50 @@ def test_a_rendered_blink_closes_the_eyes_for_mediapipe_too(tmp_path: Path):
                 elif openness == 1:
                     open_.append(ear)
     assert max(shut) < 0.5 * min(open_)
+
+
+def _spot_light(frame: np.ndarray, clear: np.ndarray, row) -> tuple[float, float]:
+    """(light above the iris level in ``frame``, the same in ``clear``) over the spot of ``clear`` (the same
+    eye at the same gaze state with nothing over it), within the limbus."""
+    x, y, r = row.iris_x_px, row.iris_y_px, row.iris_radius_px
+    y0, y1, x0, x1 = int(y - r), int(y + r) + 1, int(x - r), int(x + r) + 1
+    a, b = frame[y0:y1, x0:x1], clear[y0:y1, x0:x1]
+    yy, xx = np.mgrid[y0:y1, x0:x1]
+    disc = np.hypot(xx - x, yy - y) < r
+    # the spot: what is nearly white (the window's mirror image is clipped), where the lid's skin, the
+    # sclera and the iris are not, and two pixels around it (the optics' blur); the iris level from the rest
+    low = np.percentile(b[disc], 10)
+    white = ((b > low + 0.85 * (235 - low)) & disc).astype(np.uint8)
+    near = cv2.dilate(white, np.ones((5, 5), np.uint8)) > 0
+    region = disc & near
+    level = np.median(b[disc & ~near])
+    return float(np.clip(a - level, 0, None)[region].sum()), float(np.clip(b - level, 0, None)[region].sum())
+
+
+@pytest.mark.parametrize(("seed", "occluder"), [(7, "hair"), (6, "lashes"), (1, "lock")])
+def test_the_hidden_share_of_the_spot_is_what_the_frame_shows(tmp_path: Path, seed: int, occluder: str):
+    """The truth's occluded_fraction (coverage of the spot by the occluder's mask before the optics' blur)
+    is the share of the spot's light missing from the decoded frame: the blur moves light about but keeps
+    it. Compared with a frame of the same eye and gaze state that nothing covers. (Not for a lowered lid:
+    its skin is brighter than the iris, so light above the iris level is no longer all the spot's.)"""
+    spec = VideoSpec(width=1920, height=1080, fps=30, duration_s=1.0)
+    frames, df = _one_take(tmp_path, spec, EventRates(0, 0, 2.0), seed)
+    take = json.loads((tmp_path / "sim" / "truth" / "S01-D2" / "truth.json").read_text())["takes"][0]
+    luma = [f.to_ndarray()[:1080].astype(np.float64) for f in frames]
+    checked = 0
+    for ev in take["events"]:
+        if ev["kind"] != "occlusion" or ev["occluder"] != occluder:
+            continue
+        eye = df[df.eye == ev["eye"]]
+        for _, row in eye[
+            (eye.frame_index >= ev["start_frame"]) & (eye.frame_index < ev["end_frame"])
+        ].iterrows():
+            clear = eye[(eye.gaze_state == row.gaze_state) & ~eye.occluded & (eye.openness == 1)]
+            if clear.empty:
+                continue
+            seen, whole = _spot_light(luma[int(row.frame_index)], luma[int(clear.frame_index.iloc[0])], row)
+            # measured: the frame shows 0-0.11 more hidden than the truth (H.264 rounds the thin slivers
+            # between strands off); a truth blind to the occluder would be 0.4-1 off
+            assert abs((1 - seen / whole) - row.occluded_fraction) < 0.15, (row.frame_index, seen / whole)
+            checked += 1
+    assert checked >= 5, "the seed should give this occluder over frames with a clear twin"
