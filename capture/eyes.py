@@ -252,6 +252,12 @@ REFINE_MIN_RADIUS_PX = 8.0  # below this the limbus is too few pixels to fit; ke
 REFINE_MIN_STEP = 0.06  # the limbus step must be at least this share of the patch's contrast (p90 - p10):
 # clean limbi measured 0.08-0.28, blurred or closed eyes 0.03-0.065 (simulated 1080p and 4K takes)
 REFINE_TARGET_RADIUS_PX = 10.0
+# The search's passes run at an iris radius of 10 px (cheap at any frame size), then one last pass runs at
+# up to 18 px: at 10 px the limbus is too few pixels to place the circle better than about a twentieth of a
+# radius, and a radius step is 5 % of it. Measured with benchmarks/eye_locator_eval.py, seeds 11-13, face
+# seen at 15-30 deg: eye-frames within 2 % of the inter-ocular distance 79 -> 87 % at 1080p, 93 -> 96 % at
+# 4K (median 0.77 -> 0.40 %); the last pass costs ~6 ms per eye at 4K, only at full detections.
+REFINE_FINE_RADIUS_PX = 18.0
 REFINE_SEARCH_RADII = 0.35
 REFINE_RADII = (0.85, 1.25)  # radii searched, as shares of the locator's radius (it errs by about 15 %)
 _REFINE_ANGLES = np.radians(np.r_[np.linspace(-40, 40, 17), np.linspace(140, 220, 17)])
@@ -280,7 +286,8 @@ def fit_limbus(
     the best circle lies inside its search window (a clear optimum) and moved less than a pixel. The locator
     can be off by more than one window (half an iris radius up, on a narrow eye seen from below): a best
     circle on the window's border is a direction to search in, not an answer. ``prior_radius_px`` (this
-    eye's radius from earlier detections) is the radius used where only one lateral arc is visible.
+    eye's radius from earlier detections) is the radius used where only one lateral arc is visible. A last
+    pass at up to REFINE_FINE_RADIUS_PX, from the passes' circle, places it finer.
     """
     fit = None
     for _ in range(passes):
@@ -293,13 +300,25 @@ def fit_limbus(
             if abs(x - eye.x_px) < 1.0 and abs(y - eye.y_px) < 1.0:
                 break
         eye = replace(eye, x_px=x, y_px=y)
-    return fit
+    fine_radius_px = min(REFINE_FINE_RADIUS_PX, fit[2]) if fit is not None else 0.0
+    if fit is None or fine_radius_px <= REFINE_TARGET_RADIUS_PX:
+        return fit
+    # the last pass at a finer scale, from the passes' circle; kept where it, too, finds a clear optimum
+    fine = fit_limbus_once(
+        frame,
+        replace(eye, x_px=fit[0], y_px=fit[1], radius_px=fit[2]),
+        prior_radius_px,
+        target_radius_px=fine_radius_px,
+    )
+    return fit if fine is None or not fine[3] else fine[:3]
 
 
 def fit_limbus_once(
     frame: DecodedFrame,
     eye: EyeState,
     prior_radius_px: float | None = None,
+    *,
+    target_radius_px: float = REFINE_TARGET_RADIUS_PX,
 ) -> tuple[float, float, float, bool] | None:
     """(x, y, horizontal radius, inside) of the best limbus circle near ``eye``, in display pixels; None
     when no circle has a trustworthy edge. ``inside``: the best centre is not on the search window's border.
@@ -307,7 +326,7 @@ def fit_limbus_once(
     A Daugman-style search: circles over a grid of centres within REFINE_SEARCH_RADII iris radii and of
     radii 0.85-1.25 r; the score is the radial luma step (dark iris to bright sclera) on the weaker of the two
     lateral arcs (+-40 degrees about horizontal, where the lids do not cover the limbus). Runs on a patch
-    resampled so the iris radius is about 10 px, so it costs the same at any resolution (~1 ms).
+    resampled so the iris radius is about ``target_radius_px`` (10 px: ~1 ms at any resolution).
 
     An eye looking into its corner hides one lateral arc behind the lid corner: where most of an arc lies
     outside the lid opening, only the other arc scores, at ``prior_radius_px`` or else the locator's radius
@@ -321,7 +340,7 @@ def fit_limbus_once(
     if got is None:
         return None
     patch, x0, y0 = got
-    f = REFINE_TARGET_RADIUS_PX / r
+    f = target_radius_px / r
     n = max(8, int(round(patch.shape[0] * f)))
     sp = cv2.resize(patch, (n, n), interpolation=cv2.INTER_AREA if f < 1 else cv2.INTER_CUBIC)
     sp = _paint_out_reflection(cv2.GaussianBlur(sp, (0, 0), 0.8))
