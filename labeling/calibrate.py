@@ -48,6 +48,7 @@ THRESHOLD_MEASUREMENT = {
     "spot_occluded_max": "spot_under_lid",
     "spot_edge_cut_max": "spot_edge_cut",
     "spot_hidden_max": "spot_hidden",
+    "spot_area_rel_min": "spot_area_rel",
     "sharpness_rel_min": "sharpness_rel",
     "exposure_over_max": "exposure_over",
     "exposure_under_max": "exposure_under",

@@ -34,14 +34,15 @@ from labeling import LabelingError
 from labeling.schema import REASONS
 
 # Bump when a score's definition changes: it is part of the thresholds hash, so old labels are redone.
-SCORING_VERSION = 4  # 4: an eye narrower than it usually is in its take does not judge the frame's blur
+# 4: an eye narrower than it usually is in its take does not judge the frame's blur; spot_area_rel
+SCORING_VERSION = 4
 
 # Which thresholds feed each reason (names are protocols.loader.VALIDITY_KEYS); calibration fits these.
 REASON_THRESHOLDS: dict[str, tuple[str, ...]] = {
     "motion_blur": ("sharpness_min", "sharpness_rel_min"),
     "eye_closed": ("openness_min",),
     "spot_missing": ("spot_area_min_px",),
-    "spot_occluded": ("spot_occluded_max", "spot_edge_cut_max", "spot_hidden_max"),
+    "spot_occluded": ("spot_occluded_max", "spot_edge_cut_max", "spot_hidden_max", "spot_area_rel_min"),
     "overexposed": ("exposure_over_max",),
     "underexposed": ("exposure_under_max",),
     "no_face": ("face_score_min",),
@@ -62,10 +63,24 @@ MASKS: dict[str, tuple[str, ...]] = {
 }
 
 # Inputs of with_take_measures (CROP_SCHEMA names).
-TAKE_MEASURE_COLUMNS = ("frame_index", "eye", "eye_in_frame", "openness", "edge_steepness", "spot_present")
+TAKE_MEASURE_COLUMNS = (
+    "frame_index",
+    "eye",
+    "eye_in_frame",
+    "openness",
+    "edge_steepness",
+    "spot_present",
+    "spot_area_px",
+    "iris_radius_px",
+    "crop_px",
+)
 # Derived per take by :func:`with_take_measures` (not CROP_SCHEMA columns): see its docstring.
 TAKE_RELATIVE_SHARPNESS = "sharpness_rel"
 TAKE_SPOT_SHARE = "spot_share"
+TAKE_SPOT_AREA = "spot_area_rel"
+# the spot as the take shows it where nothing hides it: this percentile of an eye's spot areas (occluders
+# and lids only ever shrink a spot, and at most a few crops of a take grow one with a bright neighbour)
+USUAL_SPOT_AREA_PCT = 75.0
 USUAL_SPOT_SHARE = 0.2  # a spot seen on at least this share of an eye's open crops exists for the take's pose
 # Thresholds that shape the derived measures but are not compared with a measurement of their own.
 DERIVATION_THRESHOLDS = ("blur_openness_min", "blur_openness_rel_min", "motion_blur_max")
@@ -88,6 +103,7 @@ MEASUREMENT_COLUMNS = (
     "spot_hidden",
     TAKE_RELATIVE_SHARPNESS,
     TAKE_SPOT_SHARE,
+    TAKE_SPOT_AREA,
 )
 
 
@@ -266,10 +282,15 @@ def score_crops(
             _max_score(col["spot_hidden"], t["spot_hidden_max"]),
         ]
     )
+    # a spot well under the size this eye's spot has over the take: a strand or a lash hides most of it
+    # and leaves one piece (spot_hidden sees only pieces cut apart)
+    area_rel = np.where(present, col[TAKE_SPOT_AREA], np.nan)
+    s["spot_occluded"] = np.maximum(s["spot_occluded"], _min_score(area_rel, t["spot_area_rel_min"]))
     f["spot_occluded"] = (
         (col["spot_under_lid"] > t["spot_occluded_max"])
         | (col["spot_edge_cut"] > t["spot_edge_cut_max"])
         | (col["spot_hidden"] > t["spot_hidden_max"])
+        | (area_rel < t["spot_area_rel_min"])
     )
     # a spot this eye shows on most of the take's open crops cannot vanish by itself (pose and field are
     # fixed over a take): where it is missing, something hides it or it left the cornea
@@ -302,7 +323,11 @@ def score_crops(
 # What labelling reads from a crop shard: the measurements and what with_take_measures derives from.
 SHARD_COLUMNS = tuple(
     dict.fromkeys(
-        [c for c in MEASUREMENT_COLUMNS if c not in (TAKE_RELATIVE_SHARPNESS, TAKE_SPOT_SHARE)]
+        [
+            c
+            for c in MEASUREMENT_COLUMNS
+            if c not in (TAKE_RELATIVE_SHARPNESS, TAKE_SPOT_SHARE, TAKE_SPOT_AREA)
+        ]
         + list(TAKE_MEASURE_COLUMNS)
     )
 )
@@ -318,6 +343,15 @@ def with_take_measures(crops: pa.Table, thresholds: Thresholds) -> pa.Table:
     ``spot_share``: the share of this eye's judged crops (see below) in the take that show a spot; where
     it is over USUAL_SPOT_SHARE, a crop of that eye without a spot is ``spot_occluded`` as well as
     ``spot_missing`` (:func:`score_crops`).
+
+    ``spot_area_rel``: a crop's spot area over its eye's usual spot area in the take, both in frame
+    pixels (``spot_area_px`` times the crop's scale squared, from ``iris_radius_px`` and ``crop_px``:
+    the locator's radius wavers, the spot does not). The usual area is the USUAL_SPOT_AREA_PCT
+    percentile over the eye's judged crops that show a spot and are not blurred (``sharpness_rel`` not
+    under ``sharpness_rel_min``): an occluder only ever shrinks a spot. Under ``spot_area_rel_min`` the
+    crop is ``spot_occluded``: a strand or lash that hides most of the spot and leaves one piece. Null
+    without a spot and for eyes with fewer than MIN_REFERENCE_CROPS such crops. It needs the take to
+    show its spot clear on more than a quarter of its judged crops.
 
     An absolute sharpness does not carry across cameras, focus and eyes, so blur is also judged against
     the take itself: for each eye, the median of each of the four directional edge steepnesses
@@ -375,13 +409,48 @@ def with_take_measures(crops: pa.Table, thresholds: Thresholds) -> pa.Table:
         np.maximum.at(per_frame, inverse[have], logs[have])
         per_frame[~np.isfinite(per_frame)] = np.nan
         out = np.exp(per_frame.min(axis=1))[inverse]
-    for name, values in ((TAKE_RELATIVE_SHARPNESS, out), (TAKE_SPOT_SHARE, share)):
+    area_rel = _spot_area_rel(crops, thresholds, out)
+    for name, values in (
+        (TAKE_RELATIVE_SHARPNESS, out),
+        (TAKE_SPOT_SHARE, share),
+        (TAKE_SPOT_AREA, area_rel),
+    ):
         if name in crops.column_names:
             crops = crops.drop_columns([name])
         crops = crops.append_column(
             name, pa.array(values.astype(np.float32), type=pa.float32(), from_pandas=True)
         )
     return crops
+
+
+def _spot_area_rel(crops: pa.Table, thresholds: Thresholds, sharpness_rel: np.ndarray) -> np.ndarray:
+    """Each crop's spot area over its eye's usual spot area in the take (see :func:`with_take_measures`)."""
+    n = crops.num_rows
+    out = np.full(n, np.nan)
+    need = ("spot_present", "spot_area_px", "iris_radius_px", "crop_px")
+    if not n or any(c not in crops.column_names for c in need):
+        return out
+    from capture import CROP_IRIS_RADII
+
+    # in frame pixels: the crop's scale follows the locator's iris radius, which wavers from frame to
+    # frame, while the spot on the cornea does not
+    frame_px = (CROP_IRIS_RADII * _column(crops, "iris_radius_px", n) / _column(crops, "crop_px", n)) ** 2
+    area = _column(crops, "spot_area_px", n) * frame_px
+    present = (_column(crops, "spot_present", n) == 1) & np.isfinite(area) & (area > 0)
+    eye = np.asarray(crops.column("eye").to_numpy(zero_copy_only=False), object)
+    judged = (
+        present
+        & (_column(crops, "eye_in_frame", n) == 1)
+        & (_column(crops, "openness", n) >= thresholds["blur_openness_min"])
+        & ~(sharpness_rel < thresholds["sharpness_rel_min"])  # a blur smears the spot out: not its size
+    )
+    for e in np.unique(eye):
+        mine = judged & (eye == e)
+        if mine.sum() >= MIN_REFERENCE_CROPS:
+            usual = float(np.percentile(area[mine], USUAL_SPOT_AREA_PCT))
+            here = present & (eye == e)
+            out[here] = area[here] / usual
+    return out
 
 
 def _steepness_matrix(col: pa.ChunkedArray | pa.Array, n: int) -> np.ndarray:

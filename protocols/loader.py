@@ -36,6 +36,7 @@ VALIDITY_KEYS = {
     "spot_occluded_max",
     "spot_edge_cut_max",
     "spot_hidden_max",
+    "spot_area_rel_min",
     "exposure_over_max",
     "exposure_under_max",
     "face_score_min",

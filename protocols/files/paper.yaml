@@ -67,6 +67,7 @@ validity:
   spot_occluded_max: 0.25
   spot_edge_cut_max: 0.3
   spot_hidden_max: 0.7
+  spot_area_rel_min: 0.4
   exposure_over_max: 0.2
   exposure_under_max: 0.6
   face_score_min: 0.5

@@ -193,3 +193,28 @@ def test_a_spot_missing_where_the_take_shows_it_is_also_occluded():
     assert all(v.reasons_of(i) == ["spot_missing", "spot_occluded"] for i in np.nonzero(gone)[0])
     assert all(v.reasons_of(i) == ["spot_missing"] for i in np.nonzero(~left)[0])
     assert v.valid[left & ~gone].all()
+
+
+def test_a_spot_much_smaller_than_the_take_shows_it_is_occluded():
+    rows = [{"frame_index": f, "eye": e} for f in range(30) for e in ("left", "right")]
+    for r in rows:
+        f, left = r["frame_index"], r["eye"] == "left"
+        if left and f in (5, 6, 7, 8):
+            r["spot_area_px"] = 20.0  # a strand over two thirds of it: one piece left, spot_hidden 0
+        if left and f in (10, 11, 12, 13, 14):
+            # the locator reads the iris 1.25 x as big: the crop shrinks the same spot by 1.25^2
+            r |= {"iris_radius_px": 15.0, "spot_area_px": 60.0 / 1.25**2}
+        if not left:
+            r["spot_area_px"] = 12.0 + (f % 3)  # a small spot all take long is this eye's own size
+    table = with_take_measures(_take(rows), THR)
+    v = score_crops(table, THR)
+    left = np.array(table["eye"].to_pylist()) == "left"
+    frames = table["frame_index"].to_numpy()
+    hidden = left & np.isin(frames, (5, 6, 7, 8))
+    assert all(v.reasons_of(i) == ["spot_occluded"] for i in np.nonzero(hidden)[0])
+    assert v.valid[~hidden].all()
+    rel = table["spot_area_rel"].to_numpy(zero_copy_only=False)
+    assert np.allclose(rel[left & np.isin(frames, (10, 11, 12, 13, 14))], 1.0)
+    # without enough crops of an eye there is no usual size, and nothing is judged against one
+    few = with_take_measures(_take(rows[:12]), THR)
+    assert few["spot_area_rel"].null_count == few.num_rows
