@@ -48,7 +48,7 @@ validity:
   sharpness_min: 1.8
   motion_blur_max: 0.9
   sharpness_rel_min: 0.76
-  blur_openness_min: 0.5
+  blur_openness_min: 0.45
   blur_openness_rel_min: 0.85
   openness_min: 0.35
   spot_area_min_px: 6

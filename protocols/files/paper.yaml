@@ -60,7 +60,7 @@ validity:
   sharpness_min: 5.0  # edge steepness: the real eye photo in tests scores 11.0, its blurred copies 3.2-4.2 (not calibrated on 4K takes)
   motion_blur_max: 0.7
   sharpness_rel_min: 0.76  # the frame's edge steepness over the take's own median (labeling.with_take_measures)
-  blur_openness_min: 0.5
+  blur_openness_min: 0.45
   blur_openness_rel_min: 0.85
   openness_min: 0.35
   spot_area_min_px: 6
