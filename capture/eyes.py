@@ -352,9 +352,13 @@ def fit_limbus_once(
     ca, sa = np.cos(_REFINE_ANGLES), np.sin(_REFINE_ANGLES)
     gx, gy = np.meshgrid(offs + cx0, offs + cy0)
     cx, cy = gx.reshape(-1, 1, 1), gy.reshape(-1, 1, 1)
-    mapx = (cx + radii[None, :, None] * ca[None, None, :]).astype(np.float32)
-    mapy = (cy + radii[None, :, None] * sa[None, None, :]).astype(np.float32)
-    nc, nr, na = mapx.shape
+    nc, nr, na = cx.shape[0], radii.size, ca.size
+    # summed in float64 and rounded to float32 on the way out: the values of (cx + ...).astype(np.float32)
+    # without the float64 temporary (the fine pass samples ~350k points)
+    mapx = np.empty((nc, nr, na), np.float32)
+    mapy = np.empty((nc, nr, na), np.float32)
+    np.add(cx, radii[None, :, None] * ca[None, None, :], out=mapx, casting="unsafe")
+    np.add(cy, radii[None, :, None] * sa[None, None, :], out=mapy, casting="unsafe")
     vals = cv2.remap(
         sp,
         mapx.reshape(nc * nr, na),
@@ -370,14 +374,15 @@ def fit_limbus_once(
     d = (vals[:, 2:] - vals[:, :-2]).reshape(nc, nr - 2, 2, half_na)
     opening = _opening_mask(eye, x0, y0, fs, n)
     if opening is None or r < LID_WEIGHT_MIN_RADIUS_PX:
-        steps = d.mean(axis=3)
+        steps = last_axis_sum(d)  # d.mean(axis=3), the same way NumPy divides
+        np.true_divide(steps, np.intp(half_na), out=steps, casting="unsafe")
     else:
         m = cv2.remap(
             opening, mapx.reshape(nc * nr, na), mapy.reshape(nc * nr, na), cv2.INTER_NEAREST
         ).reshape(nc, nr, na)
         v = np.minimum(m[:, 2:], m[:, :-2]).reshape(nc, nr - 2, 2, half_na).astype(np.float32)
-        counted = v.sum(axis=3)  # whole numbers: samples inside the opening per arc
-        steps = (d * v).sum(axis=3) / np.maximum(counted, 1.0)
+        counted = last_axis_sum(v)  # whole numbers: samples inside the opening per arc
+        steps = last_axis_sum(np.multiply(d, v, out=d)) / np.maximum(counted, 1.0)
         # an arc almost all under the lids supports nothing (share of its samples < OPEN_ARC_MIN_SHARE)
         steps[counted < OPEN_ARC_MIN_SHARE * half_na] = -1.0
     visible = _arcs_in_opening(n, cx0, cy0, rs, ca, sa, opening)
@@ -556,6 +561,26 @@ def _parabola(res: np.ndarray, px: int, py: int, axis: int) -> float:
     denom = a - 2 * b + c  # in res's own precision (float32 scalars), as before
     # min/max, not np.clip: the same value, without a ufunc call on a scalar (4 calls a tracked frame)
     return float(min(max(0.5 * (a - c) / denom, -0.5), 0.5)) if denom < 0 else 0.0
+
+
+def last_axis_sum(x: np.ndarray) -> np.ndarray:
+    """``x.sum(axis=-1)`` of a float array bit for bit, faster for short last axes (17 here): NumPy sums a
+    row of 8 to 128 values pairwise in 8 lanes (lane j takes elements j, j + 8, ...; the lanes are added
+    as a tree; the remainder one by one), which this does with whole-array operations instead of a
+    per-row loop. Other lengths go to NumPy."""
+    n = x.shape[-1]
+    if not 8 <= n <= 128:
+        return np.asarray(x.sum(axis=-1))
+    full = n - n % 8
+    lanes = x[..., 0:8].copy()
+    for i in range(8, full, 8):
+        lanes += x[..., i : i + 8]
+    out = ((lanes[..., 0] + lanes[..., 1]) + (lanes[..., 2] + lanes[..., 3])) + (
+        (lanes[..., 4] + lanes[..., 5]) + (lanes[..., 6] + lanes[..., 7])
+    )
+    for i in range(full, n):
+        out += x[..., i]
+    return out
 
 
 def percentiles_linear(values: np.ndarray, pcts: tuple[float, ...]) -> list[float]:
