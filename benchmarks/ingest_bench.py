@@ -9,8 +9,9 @@ the same run and on the same cores, alternately
   probe, the 12 MP AprilTag photo and writing), and the peak RSS, with the RSS after the first tenth of the
   frames to show memory does not grow with the take.
 
-It prints each run and the medians, and the ratio ingest loop fps / ffmpeg fps (target >= 0.9). Run it
-niced on a quiet machine; it needs a system ffmpeg (``apt-get install ffmpeg``) and says so if missing.
+It prints each run and the medians, and the ratio ingest loop fps / ffmpeg fps (target >= 0.9): per run,
+against the mean of the ffmpeg runs just before and just after it, and the median of those. Run it niced
+on a quiet machine; it needs a system ffmpeg (``apt-get install ffmpeg``) and says so if missing.
 
     nice python benchmarks/ingest_bench.py --out bench-output/ingest [--duration-s 3] [--crf 18] [--repeats 2]
 """
@@ -178,10 +179,16 @@ def main() -> int:
         video = next((session / "videos").glob("*.mp4"))
         frames, mbps, desc = probe(video)
         print(f"\n{codec}: {video.name}: {desc}, {frames} frames, {mbps:.0f} Mbit/s")
-        ff, loop, take, rss, rss60, ff_cpu, in_cpu = [], [], [], [], [], [], []
+        ff, loop, take, rss, rss60, ff_cpu, in_cpu, ratios = [], [], [], [], [], [], [], []
+        # every ingest run sits between two ffmpeg runs and is compared with their mean: on a shared
+        # machine the load drifts within seconds, and a run compared with a reference taken earlier or
+        # later moves the ratio by +-30 %
+        before = ffmpeg_fps(video, frames)
         for i in range(args.repeats):
-            f, f_cpu = ffmpeg_fps(video, frames)
             r = ingest_once(session, args.out / f"work-{codec.replace('@', '-')}", args.every_n)
+            after = ffmpeg_fps(video, frames)
+            f, f_cpu = (before[0] + after[0]) / 2, (before[1] + after[1]) / 2
+            before = after
             ff.append(f)
             ff_cpu.append(f_cpu)
             in_cpu.append(1000 * r["loop_cpu_s"] / r["frames"])
@@ -189,22 +196,23 @@ def main() -> int:
             take.append(r["frames"] / r["take_s"])
             rss.append(r["rss_peak_mb"])
             rss60.append(r["rss_60_mb"] or 0.0)
+            ratios.append(loop[-1] / f)
             print(
                 f"  run {i + 1}: ffmpeg {f:6.1f} fps | ingest loop {loop[-1]:6.1f} fps, whole take "
-                f"{take[-1]:6.1f} fps | ratio {loop[-1] / f:.3f} | CPU per frame: ffmpeg {f_cpu:.1f} ms, "
+                f"{take[-1]:6.1f} fps | ratio {ratios[-1]:.3f} | CPU per frame: ffmpeg {f_cpu:.1f} ms, "
                 f"ingest {in_cpu[-1]:.1f} ms | RSS {rss60[-1]:.0f} MB at frame 60, peak {rss[-1]:.0f} MB",
                 flush=True,
             )
         med = statistics.median
         summary.append(
-            (codec, med(ff), med(loop), med(take), med(loop) / med(ff), med(ff_cpu) / med(in_cpu), max(rss))
+            (codec, med(ff), med(loop), med(take), med(ratios), med(ff_cpu) / med(in_cpu), max(rss))
         )
         time.sleep(1)
     if args.long_hevc_s and args.hevc_bitrate:
         summary.append(long_take_rss(args, f"hevc@{args.hevc_bitrate}"))
     print(
         "\ncodec       ffmpeg_fps  ingest_loop_fps  ingest_take_fps  ratio  cpu_ratio  peak_rss_mb"
-        "   (medians; target ratio >= 0.9; cpu_ratio = ffmpeg CPU / ingest CPU per frame)"
+        "   (medians; ratio: of the per-run ratios, target >= 0.9; cpu_ratio = ffmpeg CPU / ingest CPU per frame)"
     )
     for codec, f, lp, tk, ratio, cpu_ratio, rss_mb in summary:
         print(

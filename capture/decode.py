@@ -1,9 +1,10 @@
 """Streaming decode with PyAV: frame objects and zero-copy plane views, never full-frame RGB.
 
 Each :class:`DecodedFrame` holds numpy views of the decoder's own planes (``line_size`` as stride, uint16
-for 10-bit), valid until the next frame is pulled, plus its exact presentation time. Pixels stay in the
-stored orientation; :class:`Orientation` maps coordinates to and from display orientation so only crops
-and points are rotated, never 4K frames. Memory is bounded by the decoder's few frames in flight.
+for 10-bit), valid while the frame is referenced (each holds its own reference to the decoder's buffer),
+plus its exact presentation time. Pixels stay in the stored orientation; :class:`Orientation` maps
+coordinates to and from display orientation so only crops and points are rotated, never 4K frames.
+Memory is bounded by the decoder's few frames in flight plus the ``prefetch`` queue.
 """
 
 from __future__ import annotations
@@ -101,7 +102,8 @@ _SWS_COLORSPACE = {1: "ITU709", 4: "FCC", 5: "ITU601", 6: "ITU601", 7: "SMPTE240
 class DecodedFrame:
     """One decoded frame: plane views in stored orientation and its presentation time.
 
-    ``planes`` are (Y, U, V) views into the decoder's buffers: do not keep them past the next frame.
+    ``planes`` are (Y, U, V) views into the decoder's buffers (kept alive by ``frame``; hold few frames:
+    each is a whole decoded picture).
     ``chroma_shift`` is (log2 horizontal, log2 vertical) chroma subsampling; ``max_value`` is 255 or 1023.
     """
 
