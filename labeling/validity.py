@@ -71,6 +71,8 @@ TAKE_MEASURE_COLUMNS = (
     "edge_steepness",
     "spot_present",
     "spot_area_px",
+    "spot_cx_px",
+    "spot_cy_px",
     "iris_radius_px",
     "crop_px",
 )
@@ -81,6 +83,9 @@ TAKE_SPOT_AREA = "spot_area_rel"
 # the spot as the take shows it where nothing hides it: this percentile of an eye's spot areas (occluders
 # and lids only ever shrink a spot, and at most a few crops of a take grow one with a bright neighbour)
 USUAL_SPOT_AREA_PCT = 75.0
+# ... over the crops whose spot lies this close (limbus radii) to where the eye's spot usually is: a bright
+# patch of sclera or lid found where a lock hides the spot is elsewhere, and often bigger than the spot
+USUAL_SPOT_PLACE_RADII = 0.5
 USUAL_SPOT_SHARE = 0.2  # a spot seen on at least this share of an eye's open crops exists for the take's pose
 # Thresholds that shape the derived measures but are not compared with a measurement of their own.
 DERIVATION_THRESHOLDS = ("blur_openness_min", "blur_openness_rel_min", "motion_blur_max")
@@ -348,7 +353,9 @@ def with_take_measures(crops: pa.Table, thresholds: Thresholds) -> pa.Table:
     pixels (``spot_area_px`` times the crop's scale squared, from ``iris_radius_px`` and ``crop_px``:
     the locator's radius wavers, the spot does not). The usual area is the USUAL_SPOT_AREA_PCT
     percentile over the eye's judged crops that show a spot and are not blurred (``sharpness_rel`` not
-    under ``sharpness_rel_min``): an occluder only ever shrinks a spot. Under ``spot_area_rel_min`` the
+    under ``sharpness_rel_min``), where the spot lies within USUAL_SPOT_PLACE_RADII of the median place
+    (``spot_cx_px``, ``spot_cy_px``): an occluder only ever shrinks a spot, and a bright patch the
+    search finds where a lock hides the spot lies elsewhere. Under ``spot_area_rel_min`` the
     crop is ``spot_occluded``: a strand or lash that hides most of the spot and leaves one piece. Null
     without a spot and for eyes with fewer than MIN_REFERENCE_CROPS such crops. It needs the take to
     show its spot clear on more than a quarter of its judged crops.
@@ -444,8 +451,16 @@ def _spot_area_rel(crops: pa.Table, thresholds: Thresholds, sharpness_rel: np.nd
         & (_column(crops, "openness", n) >= thresholds["blur_openness_min"])
         & ~(sharpness_rel < thresholds["sharpness_rel_min"])  # a blur smears the spot out: not its size
     )
+    # where the spot lies, in limbus radii from the crop's centre
+    crop_px = _column(crops, "crop_px", n)
+    radius = crop_px / CROP_IRIS_RADII
+    dx = (_column(crops, "spot_cx_px", n) - (crop_px - 1) / 2) / radius
+    dy = (_column(crops, "spot_cy_px", n) - (crop_px - 1) / 2) / radius
     for e in np.unique(eye):
         mine = judged & (eye == e)
+        if mine.sum() >= MIN_REFERENCE_CROPS:
+            off = np.hypot(dx - np.nanmedian(dx[mine]), dy - np.nanmedian(dy[mine]))
+            mine &= ~(off > USUAL_SPOT_PLACE_RADII)
         if mine.sum() >= MIN_REFERENCE_CROPS:
             usual = float(np.percentile(area[mine], USUAL_SPOT_AREA_PCT))
             here = present & (eye == e)

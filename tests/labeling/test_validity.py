@@ -204,6 +204,10 @@ def test_a_spot_much_smaller_than_the_take_shows_it_is_occluded():
         if left and f in (10, 11, 12, 13, 14):
             # the locator reads the iris 1.25 x as big: the crop shrinks the same spot by 1.25^2
             r |= {"iris_radius_px": 15.0, "spot_area_px": 60.0 / 1.25**2}
+        if left and f >= 20:
+            # a lock hides the spot and the search finds a bright patch of sclera, bigger and elsewhere:
+            # not the spot's usual size (with it, the upper quartile would be 200 and every spot 'small')
+            r |= {"spot_area_px": 200.0, "spot_cx_px": 12.0, "spot_cy_px": 40.0}
         if not left:
             r["spot_area_px"] = 12.0 + (f % 3)  # a small spot all take long is this eye's own size
     table = with_take_measures(_take(rows), THR)
@@ -212,7 +216,7 @@ def test_a_spot_much_smaller_than_the_take_shows_it_is_occluded():
     frames = table["frame_index"].to_numpy()
     hidden = left & np.isin(frames, (5, 6, 7, 8))
     assert all(v.reasons_of(i) == ["spot_occluded"] for i in np.nonzero(hidden)[0])
-    assert v.valid[~hidden].all()
+    assert v.valid[~hidden].all()  # the patch itself is the validity's blind spot: a spot where none is
     rel = table["spot_area_rel"].to_numpy(zero_copy_only=False)
     assert np.allclose(rel[left & np.isin(frames, (10, 11, 12, 13, 14))], 1.0)
     # without enough crops of an eye there is no usual size, and nothing is judged against one
