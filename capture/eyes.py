@@ -351,47 +351,55 @@ def fit_limbus_once(
     radii = np.arange(REFINE_RADII[0] * rs, REFINE_RADII[1] * rs, 0.5)
     ca, sa = np.cos(_REFINE_ANGLES), np.sin(_REFINE_ANGLES)
     gx, gy = np.meshgrid(offs + cx0, offs + cy0)
-    cx, cy = gx.reshape(-1, 1, 1), gy.reshape(-1, 1, 1)
-    nc, nr, na = cx.shape[0], radii.size, ca.size
-    # summed in float64 and rounded to float32 on the way out: the values of (cx + ...).astype(np.float32)
-    # without the float64 temporary (the fine pass samples ~350k points)
-    mapx = np.empty((nc, nr, na), np.float32)
-    mapy = np.empty((nc, nr, na), np.float32)
-    np.add(cx, radii[None, :, None] * ca[None, None, :], out=mapx, casting="unsafe")
-    np.add(cy, radii[None, :, None] * sa[None, None, :], out=mapy, casting="unsafe")
-    vals = cv2.remap(
-        sp,
-        mapx.reshape(nc * nr, na),
-        mapy.reshape(nc * nr, na),
-        cv2.INTER_LINEAR,
-        borderMode=cv2.BORDER_REPLICATE,
+    no = offs.size
+    nc, nr, na = no * no, radii.size, ca.size
+    # Sample maps angle-major, (angle, centre, radius): the sums over an arc's angles below are then sums of
+    # whole contiguous slabs. Each coordinate is summed in float64 and rounded to float32 (the values of
+    # (centre + radius * cos).astype(np.float32)); a centre's x depends only on its grid column and y only
+    # on its row, so each sum is done once per column (row) and copied over the rows (columns): the fine
+    # pass samples ~350k points.
+    mx = np.empty((na, 1, no, nr), np.float32)
+    my = np.empty((na, no, 1, nr), np.float32)
+    np.add(
+        (offs + cx0)[None, None, :, None],
+        (ca[:, None] * radii[None, :])[:, None, None, :],
+        out=mx,
+        casting="unsafe",
     )
+    np.add(
+        (offs + cy0)[None, :, None, None],
+        (sa[:, None] * radii[None, :])[:, None, None, :],
+        out=my,
+        casting="unsafe",
+    )
+    mapx2 = np.ascontiguousarray(np.broadcast_to(mx, (na, no, no, nr))).reshape(na, nc * nr)
+    mapy2 = np.ascontiguousarray(np.broadcast_to(my, (na, no, no, nr))).reshape(na, nc * nr)
+    vals = cv2.remap(sp, mapx2, mapy2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     half_na = na // 2  # angles: the right arc first, then the left one
     # radial derivative at radii[1:-1] per angle, counted only where both of its samples lie inside the lid
     # opening: where a lid covers the limbus the step is lid against sclera or skin, and a circle would
     # otherwise slide away from the lid to keep its arc off it (a fifth of a radius on 4K takes)
-    vals = vals.reshape(nc, nr, na)
-    d = (vals[:, 2:] - vals[:, :-2]).reshape(nc, nr - 2, 2, half_na)
+    vals = vals.reshape(na, nc, nr)
+    d = (vals[:, :, 2:] - vals[:, :, :-2]).reshape(2, half_na, nc, nr - 2)
     opening = _opening_mask(eye, x0, y0, fs, n)
     if opening is None or r < LID_WEIGHT_MIN_RADIUS_PX:
-        steps = last_axis_sum(d)  # d.mean(axis=3), the same way NumPy divides
-        np.true_divide(steps, np.intp(half_na), out=steps, casting="unsafe")
+        arc_steps = pairwise_sum(d, axis=1)  # d.mean(axis=1), the same way NumPy divides
+        np.true_divide(arc_steps, np.intp(half_na), out=arc_steps, casting="unsafe")
     else:
-        m = cv2.remap(
-            opening, mapx.reshape(nc * nr, na), mapy.reshape(nc * nr, na), cv2.INTER_NEAREST
-        ).reshape(nc, nr, na)
-        v = np.minimum(m[:, 2:], m[:, :-2]).reshape(nc, nr - 2, 2, half_na).astype(np.float32)
-        counted = last_axis_sum(v)  # whole numbers: samples inside the opening per arc
-        steps = last_axis_sum(np.multiply(d, v, out=d)) / np.maximum(counted, 1.0)
+        m = cv2.remap(opening, mapx2, mapy2, cv2.INTER_NEAREST).reshape(na, nc, nr)
+        v = np.minimum(m[:, :, 2:], m[:, :, :-2]).reshape(2, half_na, nc, nr - 2).astype(np.float32)
+        counted = pairwise_sum(v, axis=1)  # whole numbers: samples inside the opening per arc
+        arc_steps = pairwise_sum(np.multiply(d, v, out=d), axis=1) / np.maximum(counted, 1.0)
         # an arc almost all under the lids supports nothing (share of its samples < OPEN_ARC_MIN_SHARE)
-        steps[counted < OPEN_ARC_MIN_SHARE * half_na] = -1.0
+        arc_steps[counted < OPEN_ARC_MIN_SHARE * half_na] = -1.0
+    steps = np.moveaxis(arc_steps, 0, -1)  # (centre, radius, arc)
     visible = _arcs_in_opening(n, cx0, cy0, rs, ca, sa, opening)
     if not visible.any():
         return None
     if visible.all():
         # a limbus has an edge on both sides; a lid, the pupil or iris texture rarely lines up on both (the
         # weaker side counts most; a little of the stronger one keeps an eye looking into its corner)
-        weak, strong = np.minimum(steps[..., 0], steps[..., 1]), np.maximum(steps[..., 0], steps[..., 1])
+        weak, strong = np.minimum(arc_steps[0], arc_steps[1]), np.maximum(arc_steps[0], arc_steps[1])
         step = 0.75 * weak + 0.25 * strong
     else:
         step = np.full(steps.shape[:2], -np.inf, np.float32)
@@ -563,23 +571,23 @@ def _parabola(res: np.ndarray, px: int, py: int, axis: int) -> float:
     return float(min(max(0.5 * (a - c) / denom, -0.5), 0.5)) if denom < 0 else 0.0
 
 
-def last_axis_sum(x: np.ndarray) -> np.ndarray:
-    """``x.sum(axis=-1)`` of a float array bit for bit, faster for short last axes (17 here): NumPy sums a
-    row of 8 to 128 values pairwise in 8 lanes (lane j takes elements j, j + 8, ...; the lanes are added
-    as a tree; the remainder one by one), which this does with whole-array operations instead of a
-    per-row loop. Other lengths go to NumPy."""
-    n = x.shape[-1]
+def pairwise_sum(x: np.ndarray, axis: int = -1) -> np.ndarray:
+    """Sums along ``axis`` bit for bit as NumPy sums a contiguous row (``x.sum(axis=-1)`` with that axis
+    last), faster for short rows (17 here): NumPy sums a row of 8 to 128 values pairwise in 8 lanes (lane j
+    takes elements j, j + 8, ...; the lanes are added as a tree; the remainder one by one), which this does
+    in the same order with whole-array operations, contiguous slabs when ``axis`` is not the last one.
+    Other lengths go to NumPy."""
+    n = x.shape[axis]
     if not 8 <= n <= 128:
-        return np.asarray(x.sum(axis=-1))
+        return np.asarray(np.ascontiguousarray(np.moveaxis(x, axis, -1)).sum(axis=-1))
+    xs = np.moveaxis(x, axis, 0)
     full = n - n % 8
-    lanes = x[..., 0:8].copy()
+    lanes = xs[0:8].copy()
     for i in range(8, full, 8):
-        lanes += x[..., i : i + 8]
-    out = ((lanes[..., 0] + lanes[..., 1]) + (lanes[..., 2] + lanes[..., 3])) + (
-        (lanes[..., 4] + lanes[..., 5]) + (lanes[..., 6] + lanes[..., 7])
-    )
+        lanes += xs[i : i + 8]
+    out = ((lanes[0] + lanes[1]) + (lanes[2] + lanes[3])) + ((lanes[4] + lanes[5]) + (lanes[6] + lanes[7]))
     for i in range(full, n):
-        out += x[..., i]
+        out += xs[i]
     return out
 
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from capture.decode import iter_frames
-from capture.eyes import EyeFinder, FaceLocator, last_axis_sum, percentiles_linear
+from capture.eyes import EyeFinder, FaceLocator, pairwise_sum, percentiles_linear
 from capture.records import LocatorError
 from tests.capture.ingest_media import encode_video, face_scene, load_face, moving_frames, shift_of
 
@@ -121,14 +121,17 @@ def test_percentiles_linear_is_numpys_percentile_bit_for_bit() -> None:
         assert percentiles_linear(shaped, pcts) == list(np.percentile(values, pcts))
 
 
-def test_last_axis_sum_is_numpys_sum_bit_for_bit() -> None:
-    """The limbus fit's arc sums must not move a single fit: exact equality with ndarray.sum(axis=-1) for
-    every row length (NumPy's pairwise order for 8..128, NumPy itself otherwise), also as the mean."""
+def test_pairwise_sum_is_numpys_row_sum_bit_for_bit() -> None:
+    """The limbus fit's arc sums must not move a single fit: exact equality with NumPy's sum of contiguous
+    rows for every row length (NumPy's pairwise order for 8..128, NumPy itself otherwise), along the last
+    axis and along a leading one (the fit's angle-major layout), also as the mean."""
     rng = np.random.default_rng(5)
     for n in range(1, 140):
-        x = (rng.normal(size=(400, 2, n)) * rng.choice([1e-3, 1.0, 1e4], size=(400, 1, 1))).astype(np.float32)
-        assert np.array_equal(last_axis_sum(x), x.sum(axis=-1))
-    d = rng.normal(size=(225, 6, 2, 17)).astype(np.float32)
-    mean = last_axis_sum(d)
+        x = (rng.normal(size=(40, 2, n)) * rng.choice([1e-3, 1.0, 1e4], size=(40, 1, 1))).astype(np.float32)
+        assert np.array_equal(pairwise_sum(x), x.sum(axis=-1))
+        lead = np.ascontiguousarray(np.moveaxis(x, -1, 1))  # (40, n, 2): the summed axis is not the last
+        assert np.array_equal(pairwise_sum(lead, axis=1), x.sum(axis=-1))
+    d = rng.normal(size=(2, 17, 225, 6)).astype(np.float32)
+    mean = pairwise_sum(d, axis=1)
     np.true_divide(mean, np.intp(17), out=mean, casting="unsafe")
-    assert np.array_equal(mean, d.mean(axis=3))
+    assert np.array_equal(mean, np.ascontiguousarray(np.moveaxis(d, 1, -1)).mean(axis=-1))
