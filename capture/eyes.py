@@ -255,9 +255,12 @@ REFINE_TARGET_RADIUS_PX = 10.0
 # The search's passes run at an iris radius of 10 px (cheap at any frame size), then one last pass runs at
 # up to 18 px: at 10 px the limbus is too few pixels to place the circle better than about a twentieth of a
 # radius, and a radius step is 5 % of it. Measured with benchmarks/eye_locator_eval.py, seeds 11-13, face
-# seen at 15-30 deg: eye-frames within 2 % of the inter-ocular distance 79 -> 87 % at 1080p, 93 -> 96 % at
-# 4K (median 0.77 -> 0.40 %); the last pass costs ~6 ms per eye at 4K, only at full detections.
+# seen at 15-30 deg: eye-frames within 2 % of the inter-ocular distance 79 -> 91 % at 1080p, 93 -> 96 % at
+# 4K (median 0.77 -> 0.42 %); it runs only at full detections.
 REFINE_FINE_RADIUS_PX = 18.0
+# Its centres 1 px apart (at 18 px, the passes' 0.05 radii): as accurate as 0.5 px on that benchmark, and
+# the fit's CPU per 4K frame 1.0 ms without the last pass, 2.1 with 0.5 px, 1.5 with 1 px.
+REFINE_FINE_GRID_STEP_PX = 1.0
 REFINE_SEARCH_RADII = 0.35
 REFINE_RADII = (0.85, 1.25)  # radii searched, as shares of the locator's radius (it errs by about 15 %)
 _REFINE_ANGLES = np.radians(np.r_[np.linspace(-40, 40, 17), np.linspace(140, 220, 17)])
@@ -347,7 +350,8 @@ def fit_limbus_once(
     fs = n / patch.shape[0]
     cx0, cy0 = (eye.x_px - x0 + 0.5) * fs - 0.5, (eye.y_px - y0 + 0.5) * fs - 0.5
     rs = r * fs
-    offs = np.arange(-REFINE_SEARCH_RADII * rs, REFINE_SEARCH_RADII * rs + 1e-6, 0.5)
+    grid_step = REFINE_FINE_GRID_STEP_PX if target_radius_px > REFINE_TARGET_RADIUS_PX else 0.5
+    offs = np.arange(-REFINE_SEARCH_RADII * rs, REFINE_SEARCH_RADII * rs + 1e-6, grid_step)
     radii = np.arange(REFINE_RADII[0] * rs, REFINE_RADII[1] * rs, 0.5)
     ca, sa = np.cos(_REFINE_ANGLES), np.sin(_REFINE_ANGLES)
     gx, gy = np.meshgrid(offs + cx0, offs + cy0)
@@ -420,8 +424,8 @@ def fit_limbus_once(
     grid = score.reshape(len(offs), len(offs))
     iy, ix = divmod(k, len(offs))
     inside = 0 < ix < len(offs) - 1 and 0 < iy < len(offs) - 1
-    dx = _parabola(grid, ix, iy, axis=1) * 0.5 if inside else 0.0
-    dy = _parabola(grid, ix, iy, axis=0) * 0.5 if inside else 0.0
+    dx = _parabola(grid, ix, iy, axis=1) * grid_step if inside else 0.0
+    dy = _parabola(grid, ix, iy, axis=0) * grid_step if inside else 0.0
     radius = radii[1 + int(step[k].argmax())]
     return (
         x0 + (gx.reshape(-1)[k] + dx + 0.5) / fs - 0.5,
