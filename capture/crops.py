@@ -32,8 +32,8 @@ from capture.records import CROP_IRIS_RADII, CROP_SCHEMA, EYES, LIMBUS_RADIUS_MM
 DEFAULT_CROP_PX = 128
 DEFAULT_JPEG_QUALITY = 90
 _MARGIN_PX = 3  # extra stored pixels around the box so the bilinear warp never reads outside it
-NATIVE_MAX_PX = 160
-DECODE_PREFETCH = 4  # native-resolution patches larger than this are area-averaged down to it
+NATIVE_MAX_PX = 160  # native-resolution patches larger than this are area-averaged down to it
+DECODE_PREFETCH = 4  # frames decoded ahead of the eye locator on their own thread (capture.decode)
 
 
 @dataclass(frozen=True)
