@@ -60,12 +60,24 @@ crops.iter_frames = counting_iter
 t0 = time.perf_counter()
 out = ingest_take(job)
 t1 = time.perf_counter()
+import pyarrow.parquet as pq
+from pathlib import Path
+shard = next(Path(work).glob("ingest/crops/*/*.parquet"))
+found = pq.read_table(shard, columns=["face_found", "crop_jpeg"])
+with_crop = sum(1 for c in found.column("crop_jpeg").to_pylist() if c is not None)
 print(json.dumps({
     "status": out.status, "frames": out.frames, "reason": out.reason, "take_s": t1 - t0,
+    "crop_share": with_crop / max(1, 2 * out.frames),
     "loop_s": marks["loop_end"] - marks["loop_start"], "loop_cpu_s": marks["cpu_end"] - marks["cpu_start"],
     "rss_60_mb": marks.get("rss_60_mb"), "rss_peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
 }))
 """
+
+
+# A take whose face the selfie camera sees from ~10 degrees, as in most of a study: in the grid's corner
+# column the simulator's flat face is seen from ~45 degrees and the locator finds no face at all, which
+# would time decoding alone (docs/ingest.md, eye centres)
+BENCH_TAKE = "S2-r5c4-t1-y+00-p+00"
 
 
 def simulate(out: Path, codec: str, duration_s: float, crf: int) -> Path:
@@ -73,7 +85,7 @@ def simulate(out: Path, codec: str, duration_s: float, crf: int) -> Path:
     if not out.is_dir() or not any(out.glob("*/videos/*.mp4")):
         cmd = [
             sys.executable, "-m", "ciskit.cli", "simulate", "paper", "--field", "S2", "--kinds", "position",
-            "--subjects", "1", "--max-takes", "1", "--seed", "11", "--duration-s", str(duration_s),
+            "--subjects", "1", "--takes", BENCH_TAKE, "--seed", "11", "--duration-s", str(duration_s),
             "--codec", codec, "--crf", str(crf), "--out", str(out),
         ]  # fmt: skip
         print(f"simulating a {duration_s:g} s 4K/60 {codec} take (crf {crf}) ...", flush=True)
@@ -200,9 +212,16 @@ def main() -> int:
             print(
                 f"  run {i + 1}: ffmpeg {f:6.1f} fps | ingest loop {loop[-1]:6.1f} fps, whole take "
                 f"{take[-1]:6.1f} fps | ratio {ratios[-1]:.3f} | CPU per frame: ffmpeg {f_cpu:.1f} ms, "
-                f"ingest {in_cpu[-1]:.1f} ms | RSS {rss60[-1]:.0f} MB at frame 60, peak {rss[-1]:.0f} MB",
+                f"ingest {in_cpu[-1]:.1f} ms | RSS {rss60[-1]:.0f} MB at frame 60, peak {rss[-1]:.0f} MB | "
+                f"eye crops in {100 * r['crop_share']:.0f} % of eye-frames",
                 flush=True,
             )
+            if r["crop_share"] < 0.5:
+                print(
+                    "  warning: the eye locator found few eyes in this take, so this times decoding more than"
+                    " ingest",
+                    flush=True,
+                )
         med = statistics.median
         summary.append(
             (codec, med(ff), med(loop), med(take), med(ratios), med(ff_cpu) / med(in_cpu), max(rss))

@@ -17,6 +17,7 @@ the same job, so a rerun resumes; takes.csv and truth.json are written last, fro
 from __future__ import annotations
 
 import concurrent.futures as cf
+import fnmatch
 import json
 import logging
 import multiprocessing
@@ -133,13 +134,22 @@ def _crc(text: str) -> int:
 
 
 def select_takes(
-    protocol: Protocol, field_name: str, kinds: Sequence[str], max_takes: int | None
+    protocol: Protocol,
+    field_name: str,
+    kinds: Sequence[str],
+    max_takes: int | None,
+    take_glob: str | None = None,
 ) -> list[PlannedTake]:
-    """The planned takes of a field of the given kinds; ``max_takes`` of them spread evenly over the plan."""
+    """The planned takes of a field of the given kinds whose id matches ``take_glob`` (fnmatch, e.g.
+    ``"*-r4c4-*"``); ``max_takes`` of them spread evenly over the plan."""
     bad = [k for k in kinds if k not in TAKE_KINDS]
     if bad or not kinds:
         raise SimulationError(f"take kinds must be among {list(TAKE_KINDS)}, found {list(kinds)}")
     takes = [t for t in plan_takes(protocol, field_name) if t.kind in kinds]
+    if take_glob is not None:
+        takes = [t for t in takes if fnmatch.fnmatchcase(t.take_id, take_glob)]
+        if not takes:
+            raise SimulationError(f"no planned take of field {field_name} matches {take_glob!r}")
     if max_takes is not None:
         if max_takes < 1:
             raise SimulationError(f"--max-takes must be at least 1, found {max_takes}")
@@ -202,6 +212,7 @@ def simulate_study(
     fields: Sequence[str] | None = None,
     kinds: Sequence[str] = TAKE_KINDS,
     max_takes: int | None = None,
+    take_glob: str | None = None,
     video: VideoSpec | None = None,
     events: EventRates | None = None,
     seed: int = 0,
@@ -212,7 +223,8 @@ def simulate_study(
 ) -> StudyResult:
     """Simulate ``subjects`` subjects in ``fields`` (default: all) and write their session folders.
 
-    ``video`` defaults to the protocol's take spec (H.264). ``face`` is a located :class:`FaceModel`, a
+    ``take_glob`` keeps only the planned takes whose id matches it (fnmatch). ``video`` defaults to the
+    protocol's take spec (H.264). ``face`` is a located :class:`FaceModel`, a
     photo path, or None for scikit-image's astronaut. Output is identical for any ``workers``.
     """
     t_start = time.perf_counter()
@@ -243,7 +255,7 @@ def simulate_study(
         for fname in field_names:
             sid = f"{subject}-{fname}"
             sdir = out / sid
-            takes = select_takes(proto, fname, kinds, max_takes)
+            takes = select_takes(proto, fname, kinds, max_takes, take_glob)
             jobs = [
                 TakeJob(
                     proto,

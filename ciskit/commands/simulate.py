@@ -34,6 +34,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--max-takes", type=int, default=None, help="at most K takes per session, spread over the plan"
     )
     p.add_argument(
+        "--takes",
+        default=None,
+        metavar="GLOB",
+        help="only the planned takes whose id matches GLOB (fnmatch, e.g. '*-r4c4-t1-*')",
+    )
+    p.add_argument(
         "--codec", choices=("h264", "hevc"), default="h264", help="h264 (8-bit) or hevc (Main10, HLG)"
     )
     p.add_argument("--width", type=int, default=None, help="stored frame width (default: the protocol's)")
@@ -120,6 +126,7 @@ def _study(args: argparse.Namespace) -> int:
         fields=[args.field] if args.field else None,
         kinds=[k.strip() for k in args.kinds.split(",") if k.strip()],
         max_takes=args.max_takes,
+        take_glob=args.takes,
         video=spec,
         events=rates,
         seed=args.seed,

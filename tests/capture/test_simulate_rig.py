@@ -17,7 +17,7 @@ import yaml
 from capture.coverage import check_coverage
 from capture.session import load_session
 from capture.simulate.face import EventRates
-from capture.simulate.rig import simulate_study
+from capture.simulate.rig import SimulationError, select_takes, simulate_study
 from capture.simulate.take import TRUTH_SCHEMA
 from capture.simulate.video import VideoSpec
 from protocols import load_protocol, plan_takes
@@ -197,3 +197,15 @@ def test_output_does_not_depend_on_the_worker_count(study, tmp_path: Path):
         assert _decoded_hash(out / "S01-D2" / t.video_file) == _decoded_hash(
             tmp_path / "pool" / "S01-D2" / t.video_file
         )
+
+
+def test_select_takes_keeps_the_takes_a_glob_names() -> None:
+    paper = load_protocol("paper")
+    every = select_takes(paper, "S2", ["position"], None)
+    picked = select_takes(paper, "S2", ["position"], None, "*-r5c4-t1-*")
+    assert [t.take_id for t in picked] == ["S2-r5c4-t1-y+00-p+00"]
+    assert {t.take_id for t in select_takes(paper, "S2", ["position"], None, "*-r5c4-*")} == {
+        t.take_id for t in every if "-r5c4-" in t.take_id
+    }
+    with pytest.raises(SimulationError, match="matches"):
+        select_takes(paper, "S2", ["position"], None, "*-r9c9-*")
