@@ -81,7 +81,6 @@ def write_work_dir(work: Path, takes: int, frames: int, jpeg_kb: float, seed: in
             "edge_steepness": pa.FixedSizeListArray.from_arrays(
                 pa.array(rng.uniform(1, 6, 4 * n), pa.float32()), 4
             ),
-            "iris_contrast": pa.array(rng.uniform(0.0, 0.45, n), pa.float32()),
         }
         arrays = [cols[f.name] if f.name in cols else pa.nulls(n, f.type) for f in CROP_SCHEMA]
         (work / "ingest" / "crops" / sess).mkdir(parents=True, exist_ok=True)

@@ -25,8 +25,6 @@ the bands are printed with the table:
   don't care): the measurements where the locator did its job. Between the two bands the search disc
   holds sclera and lid, and the lid polylines, placed with the same error, cut through the iris or miss
   the margin, so a spot the lid cuts reads as clear and slivers below the misplaced lid are not searched.
-* iris_off_centre: positive on an open eye's crop centred more than LOCATOR_MAX_RADII off the true iris,
-  negative within LOCATOR_GOOD_RADII.
 * eye_out_of_frame: positive when the truth says the eye is out of frame.
 * phone_pose_unknown: positive for every crop of a take whose AprilTag lies partly outside the simulated
   rear-camera photo (the truth record's tag corners), negative otherwise.
@@ -119,12 +117,7 @@ def truth_classes(
     present = (occ < MISSING_NEG_OCC) & (whole >= 2 * SPOT_MIN_FRAME_PX)
     none = np.zeros(n, bool)
     # a crop the locator cut off the eye does not show the truth's spot or iris: don't care for those
-    locator_err = t.get("locator_err_radii", np.zeros(n))
-    on_eye = locator_err <= LOCATOR_MAX_RADII
-    # iris_off_centre is that miss itself: positive beyond LOCATOR_MAX_RADII, negative within
-    # LOCATOR_GOOD_RADII, on open eyes (a closed one is eye_closed's)
-    open_eye = (openness > OPEN_NEG) & t["eye_in_frame"]
-    off_centre = (open_eye & (locator_err > LOCATOR_MAX_RADII), open_eye & (locator_err < LOCATOR_GOOD_RADII))
+    on_eye = t.get("locator_err_radii", np.zeros(n)) <= LOCATOR_MAX_RADII
     in_frame = in_frame & on_eye
     is_open = is_open & on_eye
     out = {
@@ -133,7 +126,6 @@ def truth_classes(
             ~t["motion_blur"] & in_frame,
         ),
         "eye_closed": ((openness < OPEN_POS) & t["eye_in_frame"], (openness > OPEN_NEG) & t["eye_in_frame"]),
-        "iris_off_centre": off_centre,
         "spot_occluded": (is_open & (occ >= OCC_POS) & ~missing, is_open & (occ < OCC_NEG) & present),
         "spot_missing": (is_open & missing, is_open & present),
         "eye_out_of_frame": (~t["eye_in_frame"], t["eye_in_frame"]),

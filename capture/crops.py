@@ -360,7 +360,6 @@ def _measure_columns(m: CropMeasures | None) -> dict[str, object]:
         "spot_edge_cut": m.spot_edge_cut,
         "spot_hidden": m.spot_hidden,
         "edge_steepness": list(m.edge_steepness) if m.edge_steepness else None,
-        "iris_contrast": m.iris_contrast,
     }
 
 
@@ -379,5 +378,4 @@ _MEASURE_COLUMNS = (
     "spot_edge_cut",
     "spot_hidden",
     "edge_steepness",
-    "iris_contrast",
 )

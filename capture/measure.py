@@ -34,12 +34,6 @@ MIN_BLUR_PX = 20  # fewer pixels than this inside the lid opening: judge the who
 LID_MARGIN_RADII = 0.05  # the spot's peak is searched this far (limbus radii) inside the lid margin
 GLINT_MARGIN_SHARE = 0.6  # a blob with more of its pixels than this on that margin is the tear film's glint
 SPOT_PIECE_GAP = 1.0  # bright blobs this many spot sizes (box side) from the spot are pieces cut off it
-# Iris contrast, the crop's own check that it is centred on an iris: the mean luma of the sclera on both
-# sides of the limbus (CENTRING_SCLERA_RADII, within CENTRING_SCLERA_DEG of horizontal, where lids rarely
-# reach) minus that of the disc within CENTRING_IRIS_RADII, with the corneal reflection painted iris-dark
-CENTRING_IRIS_RADII = 0.85
-CENTRING_SCLERA_RADII = (1.1, 1.5)
-CENTRING_SCLERA_DEG = 35.0
 
 
 @dataclass(frozen=True)
@@ -60,7 +54,6 @@ class CropMeasures:
     spot_edge_cut: float | None = None
     spot_hidden: float | None = None
     edge_steepness: tuple[float, float, float, float] | None = None
-    iris_contrast: float | None = None
 
 
 @functools.lru_cache(maxsize=64)
@@ -170,45 +163,9 @@ def measure_crop(
         mean_luma=float(cv2.mean(luma)[0]),
         spot_present=False,
         edge_steepness=(float(steep[0]), float(steep[1]), float(steep[2]), float(steep[3])),
-        iris_contrast=iris_contrast(luma),
     )
     spot = _find_spot(luma, lids_crop_px)
     return base if spot is None else replace(base, spot_present=True, **spot)
-
-
-@functools.lru_cache(maxsize=8)
-def _centring_masks(n: int) -> tuple[np.ndarray, np.ndarray]:
-    """(iris disc, lateral sclera) uint8 masks of an n-px crop centred on the iris."""
-    c = (n - 1) / 2
-    r = n / CROP_IRIS_RADII
-    yy, xx = np.mgrid[0:n, 0:n]
-    rho = np.hypot(xx - c, yy - c)
-    off_horizontal = np.degrees(np.arctan2(np.abs(yy - c), np.abs(xx - c)))
-    disc = rho < CENTRING_IRIS_RADII * r
-    lo, hi = CENTRING_SCLERA_RADII
-    sclera = (rho > lo * r) & (rho < hi * r) & (off_horizontal < CENTRING_SCLERA_DEG)
-    return disc.astype(np.uint8), sclera.astype(np.uint8)
-
-
-def iris_contrast(luma: np.ndarray) -> float:
-    """How much darker the crop's centre disc is than the sclera beside it, over the crop's contrast.
-
-    A crop centred on an open eye's iris reads about 0.2-0.45 (simulated takes, 1080p and 4K); one the
-    eye locator centred off the iris (on a lid, the skin, a lid corner) mostly under 0.1: its disc is no
-    darker than what lies beside it, the crop's own evidence that its centre is not an iris. The corneal
-    reflection, the brightest thing there, is painted iris-dark first: a big spot would otherwise make a
-    centred iris look bright. About 0.05 ms for a 128 px crop.
-    """
-    n = luma.shape[0]
-    disc, sclera = _centring_masks(n)
-    # nearest-rank percentiles of every other pixel and row: a normaliser, at a quarter of the cost
-    sub = luma[::2, ::2].reshape(-1)
-    ranks = [int(round(q * (sub.size - 1))) for q in (0.1, 0.8, 0.9)]
-    p10, p80, p90 = (float(v) for v in np.partition(sub, ranks)[ranks])
-    peak = float(luma.max())
-    if peak > p80 + 0.15:
-        luma = np.where(luma > 0.5 * (p80 + peak), np.float32(p10), luma)
-    return (cv2.mean(luma, sclera)[0] - cv2.mean(luma, disc)[0]) / max(p90 - p10, 1e-6)
 
 
 def _find_spot(luma: np.ndarray, lids_crop_px: tuple[np.ndarray, np.ndarray] | None) -> dict | None:

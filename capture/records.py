@@ -133,9 +133,6 @@ CROP_SCHEMA = pa.schema(
         ),  # share of the spot's outline hidden by lashes, hair (capture.measure)
         # edge steepness at 0, 90, 45 and 135 degrees (sharpness is the least); labelling compares it per take
         pa.field("edge_steepness", pa.list_(pa.float32(), 4)),
-        # sclera beside the limbus minus the centre disc, over the crop's contrast: low when the crop is not
-        # centred on an iris (capture.measure.iris_contrast)
-        pa.field("iris_contrast", pa.float32()),
     ]
 )
 

@@ -247,7 +247,6 @@ def _crop_rows(
         "spot_edge_cut": np.zeros(n, np.float32),
         "spot_hidden": np.zeros(n, np.float32),
         "edge_steepness": [[4.0, 4.0, 4.0, 4.0]] * n,
-        "iris_contrast": np.full(n, 0.3, np.float32),
     }
     hl = fspec.highlight
     labels: dict[str, Any] = {

@@ -44,7 +44,6 @@ THRESHOLD_MEASUREMENT = {
     "sharpness_min": "sharpness",
     "motion_blur_max": "motion_blur",
     "openness_min": "openness",
-    "iris_contrast_min": "iris_contrast",
     "spot_area_min_px": "spot_area_px",
     "spot_occluded_max": "spot_under_lid",
     "spot_edge_cut_max": "spot_edge_cut",

@@ -34,7 +34,6 @@ PAPER_VALID = "82.48 %, 34,209,294 of 41,472,000"  # as the paper states it
 REASON_TEXT = {
     "motion_blur": "motion blur or defocus",
     "eye_closed": "blink or eye closed",
-    "iris_off_centre": "the crop is not centred on an iris (the eye locator missed the eye)",
     "spot_missing": "reflected spot missing",
     "spot_occluded": "spot partly hidden (eyelid, lashes, hair) or cut by the cornea's edge",
     "overexposed": "over-exposed",

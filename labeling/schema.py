@@ -15,7 +15,6 @@ LABEL_SCHEMA_VERSION = 1
 REASONS = (
     "motion_blur",  # motion blur or defocus
     "eye_closed",  # blink or eye closed
-    "iris_off_centre",  # the crop is not centred on an iris: the eye locator missed the eye
     "spot_missing",  # no reflected spot
     "spot_occluded",  # spot partly hidden by eyelid, lashes or hair, or cut by the cornea's edge
     "overexposed",

@@ -34,15 +34,13 @@ from labeling import LabelingError
 from labeling.schema import REASONS
 
 # Bump when a score's definition changes: it is part of the thresholds hash, so old labels are redone.
-# 5: iris_off_centre
 # 4: an eye narrower than it usually is in its take does not judge the frame's blur; spot_area_rel
-SCORING_VERSION = 5
+SCORING_VERSION = 4
 
 # Which thresholds feed each reason (names are protocols.loader.VALIDITY_KEYS); calibration fits these.
 REASON_THRESHOLDS: dict[str, tuple[str, ...]] = {
     "motion_blur": ("sharpness_min", "sharpness_rel_min"),
     "eye_closed": ("openness_min",),
-    "iris_off_centre": ("iris_contrast_min",),
     "spot_missing": ("spot_area_min_px",),
     "spot_occluded": ("spot_occluded_max", "spot_edge_cut_max", "spot_hidden_max", "spot_area_rel_min"),
     "overexposed": ("exposure_over_max",),
@@ -59,9 +57,7 @@ MASKS: dict[str, tuple[str, ...]] = {
         r for r in REASONS if r not in ("no_face", "eye_out_of_frame", "phone_pose_unknown")
     ),
     # A closed eye shows no cornea: its spot is hidden and its sharpness is the moving lid's, not the eye's.
-    "eye_closed": ("iris_off_centre", "spot_missing", "spot_occluded", "motion_blur"),
-    # A crop centred off the iris shows the spot out of place or not at all: its spot says nothing.
-    "iris_off_centre": ("spot_missing", "spot_occluded"),
+    "eye_closed": ("spot_missing", "spot_occluded", "motion_blur"),
     # A blur smears the spot into the iris: its contrast (spot_missing) and outline (spot_occluded) go too.
     "motion_blur": ("spot_missing", "spot_occluded"),
 }
@@ -110,7 +106,6 @@ MEASUREMENT_COLUMNS = (
     "spot_under_lid",
     "spot_edge_cut",
     "spot_hidden",
-    "iris_contrast",
     TAKE_RELATIVE_SHARPNESS,
     TAKE_SPOT_SHARE,
     TAKE_SPOT_AREA,
@@ -264,11 +259,6 @@ def score_crops(
 
     s["eye_closed"] = _min_score(col["openness"], t["openness_min"])
     f["eye_closed"] = col["openness"] < t["openness_min"]
-
-    # the crop's centre disc no darker than the sclera beside it: not an iris (a shard ingested before the
-    # measurement has none, and the reason stays unset)
-    s["iris_off_centre"] = _min_score(col["iris_contrast"], t["iris_contrast_min"])
-    f["iris_off_centre"] = col["iris_contrast"] < t["iris_contrast_min"]
 
     rel = col[TAKE_RELATIVE_SHARPNESS]
     s["motion_blur"] = np.maximum.reduce(

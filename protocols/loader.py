@@ -32,7 +32,6 @@ VALIDITY_KEYS = {
     "blur_openness_min",
     "blur_openness_rel_min",
     "openness_min",
-    "iris_contrast_min",
     "spot_area_min_px",
     "spot_occluded_max",
     "spot_edge_cut_max",

@@ -63,7 +63,6 @@ validity:
   blur_openness_min: 0.45
   blur_openness_rel_min: 0.85
   openness_min: 0.35
-  iris_contrast_min: 0.08
   spot_area_min_px: 6
   spot_occluded_max: 0.25
   spot_edge_cut_max: 0.3

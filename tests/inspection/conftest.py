@@ -166,7 +166,6 @@ def make_fixture(root: Path, n_takes: int = 2, frames: int = FRAMES, label: bool
                         "spot_edge_cut": 0.0,
                         "spot_hidden": 0.0,
                         "edge_steepness": [6.0, 6.5, 7.0, 7.5],
-                        "iris_contrast": 0.3,
                     }
                 )
         table = _fill(CROP_SCHEMA, crop_rows)

@@ -41,7 +41,6 @@ GOOD = {
     "spot_edge_cut": 0.0,
     "spot_hidden": 0.0,
     "edge_steepness": [4.0, 4.4, 4.2, 4.6],
-    "iris_contrast": 0.3,
 }
 
 
