@@ -136,6 +136,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--height", type=int, default=None, help="frame height (default: the protocol's)")
     p.add_argument("--duration-s", type=float, default=2.0)
     p.add_argument("--max-takes", type=int, default=4)
+    p.add_argument("--subjects", type=int, default=1, help="subjects per seed (default 1)")
     p.add_argument("--rate", type=float, default=1.0, help="injected events per second of each kind")
     p.add_argument("--keep", type=Path, default=None, help="keep simulated sessions and work dirs here")
     p.add_argument("--reuse", action="store_true", help="with --keep: relabel kept runs, no new simulation")

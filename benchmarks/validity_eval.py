@@ -34,7 +34,8 @@ Last, it prints capture.measure_crop's cost per crop on the real eye photo (:fun
 
 Run nice: ``nice -n 10 .venv/bin/python benchmarks/validity_eval.py --seeds 1 2 3`` (the demo protocol's own
 1920x1080, 2 s takes, 4 per seed: about a minute a seed here); ``--width 640 --height 360`` is faster but
-too small for the spot and blur measurements. ``--keep DIR --reuse --set name=value`` relabels kept runs.
+too small for the spot and blur measurements. ``--subjects N`` simulates N subjects a seed, each with
+its own iris colour and height (one subject's iris can hide what another's shows). ``--keep DIR --reuse --set name=value`` relabels kept runs.
 """
 
 from __future__ import annotations
@@ -149,7 +150,7 @@ def simulate_and_label(seed: int, root: Path, args: argparse.Namespace) -> tuple
                 "simulate",
                 args.protocol,
                 "--subjects",
-                "1",
+                str(args.subjects),
                 "--seed",
                 str(seed),
                 *(["--width", str(args.width)] if args.width else []),
@@ -311,6 +312,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--duration-s", type=float, default=2.0)
     p.add_argument("--max-takes", type=int, default=4)
     p.add_argument(
+        "--subjects",
+        type=int,
+        default=1,
+        help="subjects per seed (each gets its own iris and height; default 1)",
+    )
+    p.add_argument(
         "--rate", type=float, default=1.0, help="injected blur, blink and occlusion events per second"
     )
     p.add_argument("--target", type=float, default=0.95)
@@ -325,7 +332,8 @@ def main(argv: list[str] | None = None) -> int:
     print(
         f"validity_eval: seeds {args.seeds}, {args.protocol} at "
         + (f"{args.width}x{args.height}" if args.width and args.height else "the protocol's frame size")
-        + f", {args.duration_s:g} s takes, {args.max_takes} takes per seed, {args.rate:g} events/s of each kind"
+        + f", {args.subjects} subject(s) and {args.duration_s:g} s takes, {args.max_takes} takes per subject and seed,"
+        + f" {args.rate:g} events/s of each kind"
     )
     print(
         f"truth bands: blur >= {BLUR_MIN_RADII} iris radii; eye closed openness < {OPEN_POS} (open > {OPEN_NEG}); "
