@@ -29,7 +29,7 @@ import cv2
 import numpy as np
 
 from capture.decode import DecodedFrame, Orientation
-from capture.measure import aperture_mask
+from capture.measure import aperture_mask, percentiles_linear
 from capture.records import EYES, LocatorError
 
 # MediaPipe's C++ logging (glog) prints many lines per take on stderr; it reads this once, when mediapipe is
@@ -592,27 +592,6 @@ def pairwise_sum(x: np.ndarray, axis: int = -1) -> np.ndarray:
     out = ((lanes[0] + lanes[1]) + (lanes[2] + lanes[3])) + ((lanes[4] + lanes[5]) + (lanes[6] + lanes[7]))
     for i in range(full, n):
         out += xs[i]
-    return out
-
-
-def percentiles_linear(values: np.ndarray, pcts: tuple[float, ...]) -> list[float]:
-    """``np.percentile(values, pcts)`` (its default linear method) bit for bit, with one partition and
-    none of its per-call overhead (~0.1 ms a call; two calls per limbus-fit pass). Same formula as
-    NumPy's: index (n - 1) * p / 100, the difference of the two neighbours in the input's precision,
-    interpolated from the nearer end."""
-    flat = values.reshape(-1)
-    n = flat.size
-    picks = []
-    for p in pcts:
-        virtual = (n - 1) * (p / 100)
-        i = min(int(math.floor(virtual)), n - 1)
-        picks.append((i, min(i + 1, n - 1), virtual - i))
-    part = np.partition(flat, sorted({k for i, j, _ in picks for k in (i, j)}))
-    out = []
-    for i, j, t in picks:
-        a, b = part[i], part[j]
-        d = float(b - a)
-        out.append(float(b) - d * (1 - t) if t >= 0.5 else float(a) + d * t)
     return out
 
 

@@ -8,6 +8,7 @@ depend on how bright the scene is.
 from __future__ import annotations
 
 import functools
+import math
 from dataclasses import dataclass, replace
 
 import cv2
@@ -95,6 +96,28 @@ def edge_steepness(
     return np.asarray(_percentiles(grads, (EDGE_PCT,))[0] / contrast * (n / CROP_IRIS_RADII), np.float64)
 
 
+def percentiles_linear(values: np.ndarray, pcts: tuple[float, ...]) -> list[float]:
+    """``np.percentile(values, pcts)`` (its default linear method) bit for bit, with one partition and
+    none of its per-call overhead (~0.1 ms a call; the eye locator calls it twice per limbus-fit pass).
+    Same formula as NumPy's: index (n - 1) * p / 100, then :func:`_interpolate`."""
+    flat = values.reshape(-1)
+    n = flat.size
+    picks = []
+    for p in pcts:
+        virtual = (n - 1) * (p / 100)
+        i = min(int(math.floor(virtual)), n - 1)
+        picks.append((i, min(i + 1, n - 1), virtual - i))
+    part = np.partition(flat, sorted({k for i, j, _ in picks for k in (i, j)}))
+    return [_interpolate(part[i], part[j], t) for i, j, t in picks]
+
+
+def _interpolate(a: np.floating, b: np.floating, t: float) -> float:
+    """NumPy's linear interpolation between sorted neighbours ``a`` <= ``b`` at fraction ``t``: their
+    difference in the input's own precision, interpolated from the nearer end."""
+    d = float(b - a)
+    return float(b) - d * (1 - t) if t >= 0.5 else float(a) + d * t
+
+
 def _percentiles(values: np.ndarray, pcts: tuple[float, ...]) -> list[np.ndarray]:
     """np.percentile's default (linear) percentiles along the last axis, exactly, at a fraction of its cost
     (which matters at 41 million crops): a high percentile needs only the top few values, so those are
@@ -119,8 +142,7 @@ def _percentiles(values: np.ndarray, pcts: tuple[float, ...]) -> list[np.ndarray
                 if cut.size > i1:
                     pool = cut
             part = np.partition(pool, sorted({i - off, i1 - off}))
-            a, b = float(part[i - off]), float(part[i1 - off])
-            out[j, r] = a + (pos - i) * (b - a)
+            out[j, r] = _interpolate(part[i - off], part[i1 - off], pos - i)
     return [o.reshape(values.shape[:-1]) if values.ndim > 1 else o[0] for o in out]
 
 

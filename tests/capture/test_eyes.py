@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from capture.decode import iter_frames
-from capture.eyes import EyeFinder, FaceLocator, pairwise_sum, percentiles_linear
+from capture.eyes import EyeFinder, FaceLocator, pairwise_sum
+from capture.measure import _percentiles, percentiles_linear
 from capture.records import LocatorError
 from tests.capture.ingest_media import encode_video, face_scene, load_face, moving_frames, shift_of
 
@@ -119,6 +120,8 @@ def test_percentiles_linear_is_numpys_percentile_bit_for_bit() -> None:
         pcts = (float(rng.choice([0, 1, 10, 50])), float(rng.choice([80, 90, 99.8, 100])))
         shaped = values.reshape(-1, 1) if n % 2 else values
         assert percentiles_linear(shaped, pcts) == list(np.percentile(values, pcts))
+        # the sharpness measure's own helper, through the same interpolation
+        assert [float(v) for v in _percentiles(values, pcts)] == list(np.percentile(values, pcts))
 
 
 def test_pairwise_sum_is_numpys_row_sum_bit_for_bit() -> None:
