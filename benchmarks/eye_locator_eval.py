@@ -36,7 +36,7 @@ for path in (REPO, REPO / "benchmarks"):
     if str(path) not in sys.path:
         sys.path.insert(0, str(path))
 
-from validity_eval import simulate_and_label  # noqa: E402
+from validity_eval import add_session_args, simulate_and_label  # noqa: E402
 
 from labeling import read_labels  # noqa: E402
 
@@ -130,21 +130,11 @@ def print_report(takes: list[dict], per_take: bool) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--seeds", type=int, nargs="+", default=[11, 12, 13])
-    p.add_argument("--protocol", default="demo")
-    p.add_argument("--width", type=int, default=None, help="frame width (default: the protocol's)")
-    p.add_argument("--height", type=int, default=None, help="frame height (default: the protocol's)")
-    p.add_argument("--duration-s", type=float, default=2.0)
-    p.add_argument("--max-takes", type=int, default=4)
-    p.add_argument("--subjects", type=int, default=1, help="subjects per seed (default 1)")
-    p.add_argument("--rate", type=float, default=1.0, help="injected events per second of each kind")
-    p.add_argument("--keep", type=Path, default=None, help="keep simulated sessions and work dirs here")
-    p.add_argument("--reuse", action="store_true", help="with --keep: relabel kept runs, no new simulation")
+    add_session_args(p, seeds=[11, 12, 13])
     p.add_argument("--sim", type=Path, default=None, help="an existing simulator output (with --work)")
     p.add_argument("--work", type=Path, default=None, help="its ingested and labelled work dir")
     p.add_argument("--per-take", action="store_true", help="also print one line per take")
     args = p.parse_args(argv)
-    args.overrides = []
 
     if args.sim is not None:
         if args.work is None:

@@ -303,9 +303,9 @@ def measure_cost(repeats: int = 2000) -> str:
     )
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
+def add_session_args(p: argparse.ArgumentParser, seeds: list[int]) -> None:
+    """The arguments :func:`simulate_and_label` reads: what to simulate, and where to keep it."""
+    p.add_argument("--seeds", type=int, nargs="+", default=seeds)
     p.add_argument("--protocol", default="demo")
     p.add_argument("--width", type=int, default=None, help="frame width (default: the protocol's)")
     p.add_argument("--height", type=int, default=None, help="frame height (default: the protocol's)")
@@ -320,13 +320,18 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--rate", type=float, default=1.0, help="injected blur, blink and occlusion events per second"
     )
-    p.add_argument("--target", type=float, default=0.95)
-    p.add_argument("--check", action="store_true", help="exit 1 when a reason is under the target")
     p.add_argument("--keep", type=Path, default=None, help="keep simulated sessions and work dirs here")
     p.add_argument(
         "--reuse", action="store_true", help="with --keep: relabel kept work dirs, no new simulation"
     )
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="NAME=VALUE")
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    add_session_args(p, seeds=[1, 2, 3])
+    p.add_argument("--target", type=float, default=0.95)
+    p.add_argument("--check", action="store_true", help="exit 1 when a reason is under the target")
     args = p.parse_args(argv)
 
     print(
