@@ -378,28 +378,20 @@ def with_take_measures(crops: pa.Table, thresholds: Thresholds) -> pa.Table:
     n = crops.num_rows
     out = np.full(n, np.nan)
     share = np.full(n, np.nan)
+    eye = np.asarray(crops.column("eye").to_numpy(zero_copy_only=False), object) if n else np.zeros(0, object)
+    open_ = _column(crops, "openness", n)
+    # crops that can be judged at all: in frame and open enough to show edges and a spot of their own
+    can_judge = (_column(crops, "eye_in_frame", n) == 1) & (open_ >= thresholds["blur_openness_min"])
     if n and "spot_present" in crops.column_names:
-        eye = np.asarray(crops.column("eye").to_numpy(zero_copy_only=False), object)
-        judged = (_column(crops, "eye_in_frame", n) == 1) & (
-            _column(crops, "openness", n) >= thresholds["blur_openness_min"]
-        )
         present = _column(crops, "spot_present", n) == 1
         for e in np.unique(eye):
-            mine = judged & (eye == e)
+            mine = can_judge & (eye == e)
             if mine.sum() >= MIN_REFERENCE_CROPS:
                 share[eye == e] = present[mine].mean()
     if n and "edge_steepness" in crops.column_names:
         steep = _steepness_matrix(crops.column("edge_steepness"), n)
         frame = np.asarray(crops.column("frame_index").to_numpy(zero_copy_only=False), np.int64)
-        eye = np.asarray(crops.column("eye").to_numpy(zero_copy_only=False), object)
-        open_ = _column(crops, "openness", n)
-        in_frame = _column(crops, "eye_in_frame", n) == 1
-        judged = (
-            in_frame
-            & (open_ >= thresholds["blur_openness_min"])
-            & np.isfinite(steep).all(axis=1)
-            & (steep > 0).all(axis=1)
-        )
+        judged = can_judge & np.isfinite(steep).all(axis=1) & (steep > 0).all(axis=1)
         logs = np.full((n, 4), np.nan)
         for e in np.unique(eye):
             mine = judged & (eye == e)
@@ -416,7 +408,7 @@ def with_take_measures(crops: pa.Table, thresholds: Thresholds) -> pa.Table:
         np.maximum.at(per_frame, inverse[have], logs[have])
         per_frame[~np.isfinite(per_frame)] = np.nan
         out = np.exp(per_frame.min(axis=1))[inverse]
-    area_rel = _spot_area_rel(crops, thresholds, out)
+    area_rel = _spot_area_rel(crops, thresholds, out, eye, can_judge)
     for name, values in (
         (TAKE_RELATIVE_SHARPNESS, out),
         (TAKE_SPOT_SHARE, share),
@@ -430,8 +422,11 @@ def with_take_measures(crops: pa.Table, thresholds: Thresholds) -> pa.Table:
     return crops
 
 
-def _spot_area_rel(crops: pa.Table, thresholds: Thresholds, sharpness_rel: np.ndarray) -> np.ndarray:
-    """Each crop's spot area over its eye's usual spot area in the take (see :func:`with_take_measures`)."""
+def _spot_area_rel(
+    crops: pa.Table, thresholds: Thresholds, sharpness_rel: np.ndarray, eye: np.ndarray, can_judge: np.ndarray
+) -> np.ndarray:
+    """Each crop's spot area over its eye's usual spot area in the take (see :func:`with_take_measures`);
+    ``eye`` and ``can_judge`` (in frame, open enough) are that function's, per crop."""
     n = crops.num_rows
     out = np.full(n, np.nan)
     need = ("spot_present", "spot_area_px", "iris_radius_px", "crop_px")
@@ -444,13 +439,8 @@ def _spot_area_rel(crops: pa.Table, thresholds: Thresholds, sharpness_rel: np.nd
     frame_px = (CROP_IRIS_RADII * _column(crops, "iris_radius_px", n) / _column(crops, "crop_px", n)) ** 2
     area = _column(crops, "spot_area_px", n) * frame_px
     present = (_column(crops, "spot_present", n) == 1) & np.isfinite(area) & (area > 0)
-    eye = np.asarray(crops.column("eye").to_numpy(zero_copy_only=False), object)
-    judged = (
-        present
-        & (_column(crops, "eye_in_frame", n) == 1)
-        & (_column(crops, "openness", n) >= thresholds["blur_openness_min"])
-        & ~(sharpness_rel < thresholds["sharpness_rel_min"])  # a blur smears the spot out: not its size
-    )
+    # a blur smears the spot out: not its size
+    judged = present & can_judge & ~(sharpness_rel < thresholds["sharpness_rel_min"])
     # where the spot lies, in limbus radii from the crop's centre
     crop_px = _column(crops, "crop_px", n)
     radius = crop_px / CROP_IRIS_RADII
