@@ -34,7 +34,10 @@ Last, it prints capture.measure_crop's cost per crop on the real eye photo (:fun
 
 Run nice: ``nice -n 10 .venv/bin/python benchmarks/validity_eval.py --seeds 1 2 3`` (the demo protocol's own
 1920x1080, 2 s takes, 4 per seed: about a minute a seed here); ``--width 640 --height 360`` is faster but
-too small for the spot and blur measurements. ``--subjects N`` simulates N subjects a seed, each with
+too small for the spot and blur measurements. ``--rate default --duration-s 6`` simulates at the
+simulator's own event rates (about 19 % of frames in an event, as in real takes) instead of the stress
+test's 1 event/s of each kind, under which half the eye-frames lie inside an event and the take-relative
+references (the take's median sharpness and usual spot) are least reliable. ``--subjects N`` simulates N subjects a seed, each with
 its own iris colour and height (one subject's iris can hide what another's shows). ``--keep DIR --reuse --set name=value`` relabels kept runs.
 """
 
@@ -137,6 +140,32 @@ def truth_classes(
     return out
 
 
+def _rate_args(rate: float | None) -> list[str]:
+    """simulate's event-rate options: ``rate`` events/s of each kind, or none (its own default rates)."""
+    if rate is None:
+        return []
+    return [x for kind in ("blur", "blink", "occlusion") for x in (f"--{kind}-rate", str(rate))]
+
+
+def parse_rate(text: str) -> float | None:
+    """``--rate``: events per second of each kind, or ``default`` for the simulator's own rates."""
+    if text == "default":
+        return None
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected events per second or 'default', found {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"a rate cannot be negative, found {value}")
+    return value
+
+
+def describe_rate(rate: float | None) -> str:
+    if rate is None:
+        return "the simulator's default event rates (about 19 % of frames in an event, as real takes)"
+    return f"{rate:g} events/s of each kind"
+
+
 def simulate_and_label(seed: int, root: Path, args: argparse.Namespace) -> tuple[Path, Path, float]:
     sim, work = root / f"sim-{seed}", root / f"work-{seed}"
     t0 = time.perf_counter()
@@ -159,12 +188,9 @@ def simulate_and_label(seed: int, root: Path, args: argparse.Namespace) -> tuple
                 str(args.duration_s),
                 "--max-takes",
                 str(args.max_takes),
-                "--blur-rate",
-                str(args.rate),
-                "--blink-rate",
-                str(args.rate),
-                "--occlusion-rate",
-                str(args.rate),
+                *_rate_args(args.rate),
+                "--workers",
+                str(args.workers),
                 "--out",
                 str(sim),
             ]
@@ -173,7 +199,7 @@ def simulate_and_label(seed: int, root: Path, args: argparse.Namespace) -> tuple
             raise SystemExit(f"simulate seed {seed} failed ({rc})")
         sessions = [str(p) for p in sorted(sim.iterdir()) if (p / "session.yaml").is_file()]
         # small, short videos break the protocol's size and length on purpose: --lenient keeps them
-        rc = ciskit(["ingest", *sessions, "--out", str(work), "--lenient"])
+        rc = ciskit(["ingest", *sessions, "--out", str(work), "--lenient", "--workers", str(args.workers)])
         if rc not in (0, 1):
             raise SystemExit(f"ingest of seed {seed} failed ({rc})")
     summary = label_work_dir(work, overrides=parse_overrides(args.overrides))
@@ -318,8 +344,15 @@ def add_session_args(p: argparse.ArgumentParser, seeds: list[int]) -> None:
         help="subjects per seed (each gets its own iris and height; default 1)",
     )
     p.add_argument(
-        "--rate", type=float, default=1.0, help="injected blur, blink and occlusion events per second"
+        "--rate",
+        type=parse_rate,
+        default=1.0,
+        help="injected blur, blink and occlusion events per second of each kind (default 1: a stress test, "
+        "about half the eye-frames inside an event), or 'default': the simulator's own rates (blur 0.2, "
+        "blink 0.3, occlusion 0.1 per s: about 19 %% of frames in an event, as in real takes; use longer "
+        "takes, e.g. --duration-s 6, for enough positives)",
     )
+    p.add_argument("--workers", type=int, default=1, help="simulate's and ingest's worker processes")
     p.add_argument("--keep", type=Path, default=None, help="keep simulated sessions and work dirs here")
     p.add_argument(
         "--reuse", action="store_true", help="with --keep: relabel kept work dirs, no new simulation"
@@ -338,7 +371,7 @@ def main(argv: list[str] | None = None) -> int:
         f"validity_eval: seeds {args.seeds}, {args.protocol} at "
         + (f"{args.width}x{args.height}" if args.width and args.height else "the protocol's frame size")
         + f", {args.subjects} subject(s) and {args.duration_s:g} s takes, {args.max_takes} takes per subject and seed,"
-        + f" {args.rate:g} events/s of each kind"
+        + f" {describe_rate(args.rate)}"
     )
     print(
         f"truth bands: blur >= {BLUR_MIN_RADII} iris radii; eye closed openness < {OPEN_POS} (open > {OPEN_NEG}); "

@@ -35,7 +35,9 @@ from labeling.schema import REASONS
 
 # Bump when a score's definition changes: it is part of the thresholds hash, so old labels are redone.
 # 4: an eye narrower than it usually is in its take does not judge the frame's blur; spot_area_rel
-SCORING_VERSION = 4
+# 5: the absolute sharpness floor yields to the take-relative blur in a take that is usually sharp;
+#    spot_hidden needs the spot shrunk as well (the phone's reflection splits a clean spot)
+SCORING_VERSION = 5
 
 # Which thresholds feed each reason (names are protocols.loader.VALIDITY_KEYS); calibration fits these.
 REASON_THRESHOLDS: dict[str, tuple[str, ...]] = {
@@ -68,6 +70,7 @@ TAKE_MEASURE_COLUMNS = (
     "eye",
     "eye_in_frame",
     "openness",
+    "sharpness",
     "edge_steepness",
     "spot_present",
     "spot_area_px",
@@ -80,6 +83,7 @@ TAKE_MEASURE_COLUMNS = (
 TAKE_RELATIVE_SHARPNESS = "sharpness_rel"
 TAKE_SPOT_SHARE = "spot_share"
 TAKE_SPOT_AREA = "spot_area_rel"
+TAKE_SHARPNESS = "sharpness_take"
 # the spot as the take shows it where nothing hides it: this percentile of an eye's spot areas (occluders
 # and lids only ever shrink a spot, and at most a few crops of a take grow one with a bright neighbour)
 USUAL_SPOT_AREA_PCT = 75.0
@@ -87,6 +91,15 @@ USUAL_SPOT_AREA_PCT = 75.0
 # patch of sclera or lid found where a lock hides the spot is elsewhere, and often bigger than the spot
 USUAL_SPOT_PLACE_RADII = 0.5
 USUAL_SPOT_SHARE = 0.2  # a spot seen on at least this share of an eye's open crops exists for the take's pose
+# A spot in pieces (spot_hidden) is occluded only if its pieces are also this much smaller than the eye's
+# usual spot (spot_area_rel): the phone's dark reflection splits a clean spot into pieces without taking its
+# light away (simulated takes whose phone covers a quarter to a third of the spot: spot_hidden 0.7-0.85 on
+# 10-45 % of clean frames, at 1.0-1.7 of the usual area), while a strand or lid that cuts it takes area
+# with it (0.4-0.8 of the usual area). Where the take gives no usual area, the pieces decide alone.
+SPLIT_SPOT_AREA_REL = 0.8
+# ... and such a spot split wide apart (spot_hidden over this: 0.7-0.85 on those clean frames) reads as cut
+# by the cornea's edge too (spot_edge_cut 0.4-0.43 there): its edge cut does not count either
+PHONE_SPLIT_HIDDEN = 0.7
 # Thresholds that shape the derived measures but are not compared with a measurement of their own.
 DERIVATION_THRESHOLDS = ("blur_openness_min", "blur_openness_rel_min", "motion_blur_max")
 
@@ -109,6 +122,7 @@ MEASUREMENT_COLUMNS = (
     TAKE_RELATIVE_SHARPNESS,
     TAKE_SPOT_SHARE,
     TAKE_SPOT_AREA,
+    TAKE_SHARPNESS,
 )
 
 
@@ -261,15 +275,21 @@ def score_crops(
     f["eye_closed"] = col["openness"] < t["openness_min"]
 
     rel = col[TAKE_RELATIVE_SHARPNESS]
+    # The absolute floor is for takes blurred throughout (the take-relative measure cannot see those). In a
+    # take whose eye is usually above the floor, a frame the take-relative measure finds as sharp as usual
+    # is not blurred: its low absolute sharpness is that eye's content (a lock of hair over the iris, a
+    # narrowed eye), not a blur of the frame.
+    sharp_take = (rel >= t["sharpness_rel_min"]) & (col[TAKE_SHARPNESS] >= t["sharpness_min"])
+    floor = np.where(sharp_take, np.nan, col["sharpness"])
     s["motion_blur"] = np.maximum.reduce(
         [
-            _min_score(col["sharpness"], t["sharpness_min"]),
+            _min_score(floor, t["sharpness_min"]),
             _max_score(col["motion_blur"], t["motion_blur_max"]),
             _min_score(rel, t["sharpness_rel_min"]),
         ]
     )
     f["motion_blur"] = (
-        (col["sharpness"] < t["sharpness_min"])
+        (floor < t["sharpness_min"])
         | (col["motion_blur"] > t["motion_blur_max"])
         | (rel < t["sharpness_rel_min"])
     )
@@ -280,21 +300,26 @@ def score_crops(
     s["spot_missing"] = _min_score(area, t["spot_area_min_px"])
     f["spot_missing"] = area < t["spot_area_min_px"]
 
-    s["spot_occluded"] = np.maximum.reduce(
-        [
-            _max_score(col["spot_under_lid"], t["spot_occluded_max"]),
-            _max_score(col["spot_edge_cut"], t["spot_edge_cut_max"]),
-            _max_score(col["spot_hidden"], t["spot_hidden_max"]),
-        ]
-    )
     # a spot well under the size this eye's spot has over the take: a strand or a lash hides most of it
     # and leaves one piece (spot_hidden sees only pieces cut apart)
     area_rel = np.where(present, col[TAKE_SPOT_AREA], np.nan)
+    # pieces of a spot as big as the eye's usual spot: the phone's reflection split it, nothing hid it;
+    # and where it split the spot wide apart, the pieces' outline is no measure of the cornea's edge
+    whole = area_rel >= SPLIT_SPOT_AREA_REL
+    pieces = np.where(whole, np.nan, col["spot_hidden"])
+    edge_cut = np.where(whole & (col["spot_hidden"] > PHONE_SPLIT_HIDDEN), np.nan, col["spot_edge_cut"])
+    s["spot_occluded"] = np.maximum.reduce(
+        [
+            _max_score(col["spot_under_lid"], t["spot_occluded_max"]),
+            _max_score(edge_cut, t["spot_edge_cut_max"]),
+            _max_score(pieces, t["spot_hidden_max"]),
+        ]
+    )
     s["spot_occluded"] = np.maximum(s["spot_occluded"], _min_score(area_rel, t["spot_area_rel_min"]))
     f["spot_occluded"] = (
         (col["spot_under_lid"] > t["spot_occluded_max"])
-        | (col["spot_edge_cut"] > t["spot_edge_cut_max"])
-        | (col["spot_hidden"] > t["spot_hidden_max"])
+        | (edge_cut > t["spot_edge_cut_max"])
+        | (pieces > t["spot_hidden_max"])
         | (area_rel < t["spot_area_rel_min"])
     )
     # a spot this eye shows on most of the take's open crops cannot vanish by itself (pose and field are
@@ -331,7 +356,7 @@ SHARD_COLUMNS = tuple(
         [
             c
             for c in MEASUREMENT_COLUMNS
-            if c not in (TAKE_RELATIVE_SHARPNESS, TAKE_SPOT_SHARE, TAKE_SPOT_AREA)
+            if c not in (TAKE_RELATIVE_SHARPNESS, TAKE_SPOT_SHARE, TAKE_SPOT_AREA, TAKE_SHARPNESS)
         ]
         + list(TAKE_MEASURE_COLUMNS)
     )
@@ -342,8 +367,13 @@ MIN_REFERENCE_CROPS = 10
 
 
 def with_take_measures(crops: pa.Table, thresholds: Thresholds) -> pa.Table:
-    """``crops`` (one take's rows) with the derived columns ``sharpness_rel`` and ``spot_share`` appended
-    (float32, null where not judged).
+    """``crops`` (one take's rows) with the derived columns ``sharpness_rel``, ``spot_share``,
+    ``spot_area_rel`` and ``sharpness_take`` appended (float32, null where not judged).
+
+    ``sharpness_take``: the eye's median ``sharpness`` over its judged crops in the take (null with fewer
+    than MIN_REFERENCE_CROPS). Where it is at least ``sharpness_min`` the take is usually sharp, and the
+    absolute floor ``sharpness_min`` does not flag a crop whose frame ``sharpness_rel`` finds as sharp as
+    usual (:func:`score_crops`): the floor is for takes blurred throughout.
 
     ``spot_share``: the share of this eye's judged crops (see below) in the take that show a spot; where
     it is over USUAL_SPOT_SHARE, a crop of that eye without a spot is ``spot_occluded`` as well as
@@ -378,6 +408,7 @@ def with_take_measures(crops: pa.Table, thresholds: Thresholds) -> pa.Table:
     n = crops.num_rows
     out = np.full(n, np.nan)
     share = np.full(n, np.nan)
+    sharp_take = np.full(n, np.nan)
     eye = np.asarray(crops.column("eye").to_numpy(zero_copy_only=False), object) if n else np.zeros(0, object)
     open_ = _column(crops, "openness", n)
     # crops that can be judged at all: in frame and open enough to show edges and a spot of their own
@@ -388,6 +419,12 @@ def with_take_measures(crops: pa.Table, thresholds: Thresholds) -> pa.Table:
             mine = can_judge & (eye == e)
             if mine.sum() >= MIN_REFERENCE_CROPS:
                 share[eye == e] = present[mine].mean()
+    if n and "sharpness" in crops.column_names:
+        sharpness = _column(crops, "sharpness", n)
+        for e in np.unique(eye):
+            mine = can_judge & (eye == e) & np.isfinite(sharpness)
+            if mine.sum() >= MIN_REFERENCE_CROPS:
+                sharp_take[eye == e] = np.median(sharpness[mine])
     if n and "edge_steepness" in crops.column_names:
         steep = _steepness_matrix(crops.column("edge_steepness"), n)
         frame = np.asarray(crops.column("frame_index").to_numpy(zero_copy_only=False), np.int64)
@@ -413,6 +450,7 @@ def with_take_measures(crops: pa.Table, thresholds: Thresholds) -> pa.Table:
         (TAKE_RELATIVE_SHARPNESS, out),
         (TAKE_SPOT_SHARE, share),
         (TAKE_SPOT_AREA, area_rel),
+        (TAKE_SHARPNESS, sharp_take),
     ):
         if name in crops.column_names:
             crops = crops.drop_columns([name])

@@ -14,11 +14,15 @@ TAKE = "D2-r2c2-t1-y+00-p+00"
 @pytest.fixture
 def hand_work(make_work_dir, tmp_path):
     """40 crops: sharpness spread over 0.05..0.6 and openness over 0.1..0.9; a person saw blur below 0.2
-    and a closed eye below 0.25, not where the demo protocol puts its thresholds."""
+    and a closed eye below 0.25, not where the demo protocol puts its thresholds. No directional edge
+    steepness (as ingested before it existed): the absolute sharpness alone decides blur, and that is
+    the threshold to fit (a take-relative measure would yield the floor to a take this sharp)."""
     rng = np.random.default_rng(3)
     sharp = rng.uniform(0.05, 0.6, 40)
     openness = rng.uniform(0.1, 0.9, 40)
-    meas = [{"sharpness": float(s), "openness": float(o)} for s, o in zip(sharp, openness)]
+    meas = [
+        {"sharpness": float(s), "openness": float(o), "edge_steepness": None} for s, o in zip(sharp, openness)
+    ]
     work = make_work_dir({TAKE: meas})
     lines = ["crop_id,verdict"]
     for i, (s, o) in enumerate(zip(sharp, openness)):

@@ -27,7 +27,7 @@ CASES = [
     ({"spot_under_lid": 0.5}, ["spot_occluded"]),
     ({"spot_edge_cut": 0.6}, ["spot_occluded"]),
     ({"spot_hidden": 0.8}, ["spot_occluded"]),
-    ({"spot_hidden": 0.5}, []),
+    ({"spot_hidden": 0.3}, []),
     ({"exposure_over": 0.5}, ["overexposed"]),
     ({"exposure_under": 0.9}, ["underexposed"]),
     ({"face_found": False, "face_score": None, "sharpness": None, "spot_present": None}, ["no_face"]),
@@ -222,3 +222,44 @@ def test_a_spot_much_smaller_than_the_take_shows_it_is_occluded():
     # without enough crops of an eye there is no usual size, and nothing is judged against one
     few = with_take_measures(_take(rows[:12]), THR)
     assert few["spot_area_rel"].null_count == few.num_rows
+
+
+def test_the_sharpness_floor_yields_to_a_sharp_take_but_catches_a_take_blurred_throughout():
+    # frame 9's left eye: a lock of hair over the iris takes its edges away below the absolute floor, while
+    # its frame is as sharp as the take usually is (the open right eye speaks for it): not a blur
+    rows = _blurred_take(blurred=())
+    for r in rows:
+        if r["frame_index"] == 9 and r["eye"] == "left":
+            r["sharpness"] = 0.5 * THR["sharpness_min"]
+    table = with_take_measures(_take(rows), THR)
+    assert table["sharpness_take"].to_numpy(zero_copy_only=False).min() > THR["sharpness_min"]
+    assert not score_crops(table, THR).flags[:, REASONS.index("motion_blur")].any()
+    # a take defocused throughout: every frame is as sharp as the take (sharpness_rel ~1), and the
+    # floor, the only measure that can see it, still flags every crop
+    for r in rows:
+        r["sharpness"] = 0.5 * THR["sharpness_min"]
+    blurred = with_take_measures(_take(rows), THR)
+    rel = blurred["sharpness_rel"].to_numpy(zero_copy_only=False)
+    assert rel.min() > THR["sharpness_rel_min"]
+    assert score_crops(blurred, THR).flags[:, REASONS.index("motion_blur")].all()
+
+
+def test_a_spot_split_by_the_phone_is_not_occluded_but_one_cut_smaller_is():
+    rows = [{"frame_index": f, "eye": e} for f in range(30) for e in ("left", "right")]
+    for r in rows:
+        f = r["frame_index"]
+        if r["eye"] == "left" and f in (4, 5, 6):
+            # the phone's dark reflection splits the clean spot in two: pieces, wide apart, full size
+            r |= {"spot_hidden": 0.8, "spot_edge_cut": 0.42, "spot_area_px": 66.0}
+        if r["eye"] == "left" and f in (15, 16):
+            r |= {"spot_hidden": 0.5, "spot_area_px": 30.0}  # a strand cut it and hid half of it
+    table = with_take_measures(_take(rows), THR)
+    v = score_crops(table, THR)
+    left = np.array(table["eye"].to_pylist()) == "left"
+    frames = table["frame_index"].to_numpy()
+    cut = left & np.isin(frames, (15, 16))
+    assert all(v.reasons_of(i) == ["spot_occluded"] for i in np.nonzero(cut)[0])
+    assert v.valid[~cut].all()
+    # the same split spot on its own, with no take to tell its usual size: the pieces decide
+    alone = score_crops(_take([rows[2 * 4]]), THR)
+    assert alone.reasons_of(0) == ["spot_occluded"]
