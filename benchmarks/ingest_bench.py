@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import re
 import shutil
 import statistics
@@ -29,6 +30,8 @@ import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+from capture.ingest import POOL_DECODE_THREADS  # noqa: E402
 
 # Runs in a fresh interpreter so its peak RSS is the take's alone (imports included, ~65 MB of it).
 CHILD = r"""
@@ -36,10 +39,16 @@ import json, resource, sys, time
 sys.path.insert(0, sys.argv[1])
 import capture.crops as crops
 from capture import IngestOptions, ingest_take, plan_ingest
-session, work, every_n = sys.argv[2], sys.argv[3], int(sys.argv[4])
-opts = IngestOptions(every_n=every_n, strict=False)
+session, work, every_n, threads = sys.argv[2], sys.argv[3], int(sys.argv[4]), int(sys.argv[5])
+opts = IngestOptions(every_n=every_n, strict=False, decode_threads=threads)
 (job,) = plan_ingest([session], work, strict=False, options=opts).jobs
 crops.shared_locator(None)  # model loading is a once-per-worker cost, not a per-take one
+if len(sys.argv) > 7:  # concurrent runs start their frame loops together: wait for the others to load
+    from pathlib import Path as _P
+    barrier, peers = _P(sys.argv[6]), int(sys.argv[7])
+    (barrier / _P(work).name).touch()
+    while len(list(barrier.iterdir())) < peers:
+        time.sleep(0.01)
 marks = {}
 real_iter = crops.iter_frames
 def cpu():
@@ -51,11 +60,13 @@ def counting_iter(*a, **k):
         if t0 is None:
             t0 = marks["loop_start"] = time.perf_counter()
             marks["cpu_start"] = cpu()
+            marks["loop_start_epoch"] = time.time()
         if i == 60:
             marks["rss_60_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
         yield f
     marks["loop_end"] = time.perf_counter()
     marks["cpu_end"] = cpu()
+    marks["loop_end_epoch"] = time.time()
 crops.iter_frames = counting_iter
 t0 = time.perf_counter()
 out = ingest_take(job)
@@ -69,6 +80,7 @@ print(json.dumps({
     "status": out.status, "frames": out.frames, "reason": out.reason, "take_s": t1 - t0,
     "crop_share": with_crop / max(1, 2 * out.frames),
     "loop_s": marks["loop_end"] - marks["loop_start"], "loop_cpu_s": marks["cpu_end"] - marks["cpu_start"],
+    "loop_start_epoch": marks["loop_start_epoch"], "loop_end_epoch": marks["loop_end_epoch"],
     "rss_60_mb": marks.get("rss_60_mb"), "rss_peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
 }))
 """
@@ -128,20 +140,42 @@ def ffmpeg_fps(video: Path, frames: int) -> tuple[float, float]:
     return frames / float(m.group(3)), 1000 * (float(m.group(1)) + float(m.group(2))) / frames
 
 
-def ingest_once(session: Path, work: Path, every_n: int) -> dict:
-    shutil.rmtree(work, ignore_errors=True)
-    res = subprocess.run(
-        [sys.executable, "-c", CHILD, str(REPO), str(session), str(work), str(every_n)],
-        capture_output=True,
-        text=True,
-    )
-    lines = [ln for ln in res.stdout.splitlines() if ln.startswith("{")]
-    if res.returncode or not lines:
-        raise RuntimeError(f"ingest failed ({res.returncode}):\n{res.stderr[-3000:]}")
-    out = json.loads(lines[-1])
-    if out["status"] != "ok":
-        raise RuntimeError(f"ingest of {session} failed: {out}")
+def ingest_once(session: Path, work: Path, every_n: int, threads: int = 0) -> dict:
+    (out,) = ingest_concurrently(session, [work], every_n, threads)
     return out
+
+
+def ingest_concurrently(session: Path, works: list[Path], every_n: int, threads: int) -> list[dict]:
+    """Ingest the take once per work dir, all at the same time, each in a fresh process (as the pool's
+    workers do); ``threads`` is each decoder's thread count (0: FFmpeg's AUTO)."""
+    for work in works:
+        shutil.rmtree(work, ignore_errors=True)
+    barrier = works[0].parent / ".barrier"
+    shutil.rmtree(barrier, ignore_errors=True)
+    barrier.mkdir(parents=True)
+    sync = [str(barrier), str(len(works))] if len(works) > 1 else []
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-c", CHILD, str(REPO), str(session), str(work), str(every_n), str(threads)]
+            + sync,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for work in works
+    ]
+    outs = []
+    for proc in procs:
+        stdout, stderr = proc.communicate()
+        lines = [ln for ln in stdout.splitlines() if ln.startswith("{")]
+        if proc.returncode or not lines:
+            raise RuntimeError(f"ingest failed ({proc.returncode}):\n{stderr[-3000:]}")
+        out = json.loads(lines[-1])
+        if out["status"] != "ok":
+            raise RuntimeError(f"ingest of {session} failed: {out}")
+        outs.append(out)
+    shutil.rmtree(barrier, ignore_errors=True)
+    return outs
 
 
 def probe(video: Path) -> tuple[int, float, str]:
@@ -166,6 +200,18 @@ def main() -> int:
         "--hevc-bitrate",
         default="50M",
         help="also measure the H.264 take re-encoded to HEVC Main10 HLG at this bitrate ('' to skip)",
+    )
+    ap.add_argument(
+        "--pool",
+        type=int,
+        default=os.cpu_count() or 1,
+        help="also ingest this many copies of the take at once, as ciskit ingest's pool does (0/1: skip)",
+    )
+    ap.add_argument(
+        "--pool-threads",
+        type=int,
+        default=POOL_DECODE_THREADS,
+        help="decoder threads of each pooled ingest (0: FFmpeg's AUTO)",
     )
     args = ap.parse_args()
     if shutil.which("ffmpeg") is None:
@@ -226,6 +272,8 @@ def main() -> int:
         summary.append(
             (codec, med(ff), med(loop), med(take), med(ratios), med(ff_cpu) / med(in_cpu), max(rss))
         )
+        if args.pool > 1:
+            summary.append(pooled(args, codec, session, video, frames))
         time.sleep(1)
     if args.long_hevc_s and args.hevc_bitrate:
         summary.append(long_take_rss(args, f"hevc@{args.hevc_bitrate}"))
@@ -238,6 +286,42 @@ def main() -> int:
             f"{codec:10s}  {f:10.1f}  {lp:15.1f}  {tk:15.1f}  {ratio:5.3f}  {cpu_ratio:9.3f}  {rss_mb:11.0f}"
         )
     return 0
+
+
+def pooled(args: argparse.Namespace, codec: str, session: Path, video: Path, frames: int) -> tuple:
+    """``--pool`` copies of the take ingested at once, each its own process with ``--pool-threads``
+    decoder threads: the study's throughput (46,000 takes keep every worker busy) against ffmpeg's
+    null decode of one copy with all its threads. Frames per second of all of them together: their frames
+    over the time from the first frame loop's start to the last one's end."""
+    label = f"{codec} x{args.pool}"
+    print(
+        f"\n{label}: {args.pool} ingests of the take at once, {args.pool_threads or 'AUTO'} decoder thread(s) each"
+    )
+    works = [args.out / f"work-pool-{codec.replace('@', '-')}-{i}" for i in range(args.pool)]
+    before = ffmpeg_fps(video, frames)
+    agg, ratios, ff, cpu, ff_cpu, rss = [], [], [], [], [], []
+    for i in range(args.repeats):
+        outs = ingest_concurrently(session, works, args.every_n, args.pool_threads)
+        after = ffmpeg_fps(video, frames)
+        f, f_cpu = (before[0] + after[0]) / 2, (before[1] + after[1]) / 2
+        before = after
+        span = max(o["loop_end_epoch"] for o in outs) - min(o["loop_start_epoch"] for o in outs)
+        agg.append(sum(o["frames"] for o in outs) / span)
+        ff.append(f)
+        ff_cpu.append(f_cpu)
+        cpu.append(1000 * sum(o["loop_cpu_s"] for o in outs) / sum(o["frames"] for o in outs))
+        rss.append(max(o["rss_peak_mb"] for o in outs))
+        ratios.append(agg[-1] / f)
+        print(
+            f"  run {i + 1}: ffmpeg {f:6.1f} fps | ingest, all {args.pool} together {agg[-1]:6.1f} fps | ratio "
+            f"{ratios[-1]:.3f} | CPU per frame: ffmpeg {f_cpu:.1f} ms, ingest {cpu[-1]:.1f} ms | peak RSS "
+            f"{rss[-1]:.0f} MB per process",
+            flush=True,
+        )
+    for work in works:
+        shutil.rmtree(work, ignore_errors=True)
+    med = statistics.median
+    return (label, med(ff), med(agg), float("nan"), med(ratios), med(ff_cpu) / med(cpu), max(rss))
 
 
 def long_take_rss(args: argparse.Namespace, codec: str) -> tuple:

@@ -14,6 +14,7 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import logging
+import os
 import time
 import traceback
 from dataclasses import dataclass, field
@@ -37,6 +38,29 @@ log = logging.getLogger(__name__)
 
 INGEST_VERSION = "1"
 FINGERPRINT_KEY = b"ciskit.source_fingerprint"
+
+
+# Decoder threads of each pooled worker while the takes fill every core. A 4K decoder's own threads
+# leave the cores partly idle (ffmpeg's null decode keeps 2 cores 80 % busy) and contend with the eye
+# locator in their process; one thread per worker and a worker per core keep every core on a take of its
+# own (benchmarks/ingest_bench.py, 15 s 4K H.264 take, 2 cores: 2 workers x 1 thread 1.02 of ffmpeg's
+# null-decode rate, 2 x FFmpeg's threads 0.96, 1 worker 0.85).
+POOL_DECODE_THREADS = 1
+
+
+def ingest_pool(takes: int, workers: int | None = None, cores: int | None = None) -> tuple[int, int]:
+    """(worker processes, decoder threads per take) for ingesting ``takes`` takes on ``cores`` cores.
+
+    By default a worker per core, each decoding on POOL_DECODE_THREADS thread(s); where fewer takes than
+    cores run (a single take, the end of a session), FFmpeg's own threads (0) use the idle cores instead.
+    ``workers`` given (0: in this process) is kept, and its decoders get one thread only if it fills the
+    cores.
+    """
+    cores = max(1, cores if cores is not None else os.cpu_count() or 1)
+    if workers is None:
+        workers = max(1, min(cores, takes))
+    fills = workers >= cores and takes >= cores
+    return workers, POOL_DECODE_THREADS if fills else 0
 
 
 @dataclass(frozen=True)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 from ciskit.commands.engine_options import add_engine_options, engine_kwargs
@@ -19,7 +20,18 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("sessions", nargs="+", metavar="SESSION_DIR", help="session folders")
     p.add_argument("--out", required=True, metavar="WORK_DIR", help="the work dir")
     p.add_argument(
-        "--workers", type=int, default=None, help="parallel takes (default: half the cores; 0: in-process)"
+        "--workers",
+        type=int,
+        default=None,
+        help="parallel takes (default: one per core, each decoding on one thread while the takes fill the "
+        "cores; 0: in-process)",
+    )
+    p.add_argument(
+        "--decode-threads",
+        type=int,
+        default=None,
+        metavar="N",
+        help="decoder threads per take (default: 1 while the takes fill the cores, else FFmpeg's choice, 0)",
     )
     strict = p.add_mutually_exclusive_group()
     strict.add_argument(
@@ -61,6 +73,7 @@ def _ingest(args: argparse.Namespace) -> int:
     from capture import (
         IngestOptions,
         TakeOutcome,
+        ingest_pool,
         ingest_take,
         plan_ingest,
         record_crash,
@@ -88,6 +101,10 @@ def _ingest(args: argparse.Namespace) -> int:
     proto = load_protocol(args.protocol) if args.protocol else None
     plan = plan_ingest(args.sessions, args.out, protocol=proto, strict=args.strict, options=opts)
     write_session_errors(plan, args.out)
+    workers, threads = ingest_pool(len(plan.jobs), args.workers)
+    if args.decode_threads is not None:
+        threads = args.decode_threads
+    jobs = [replace(j, options=replace(j.options, decode_threads=threads)) for j in plan.jobs]
     for prob in plan.problems:
         kind = "refused" if prob.fatal else "warning"
         print(f"session {kind}: {prob.message}", file=sys.stderr)
@@ -113,8 +130,8 @@ def _ingest(args: argparse.Namespace) -> int:
     try:
         run_tasks(
             ingest_take,
-            plan.jobs,
-            workers=args.workers,
+            jobs,
+            workers=workers,
             on_result=collect,
             progress=args.progress,
             desc="ingest",

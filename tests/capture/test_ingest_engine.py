@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from capture import plan_ingest, read_crops, read_takes
+from capture import ingest_pool, plan_ingest, read_crops, read_takes
 from ciskit.engine import EngineError, TaskResult, run_tasks
 from tests.capture.ingest_media import (
     DEMO_TAKES,
@@ -134,3 +134,38 @@ def test_cli_with_a_worker_pool(
     assert "ingested 6 takes (120 frames, 240 crops" in out
     rc = main(args)  # the same command again: every take is finished
     assert rc == 0 and "6 skipped" in capsys.readouterr().out
+
+
+def test_one_decoder_thread_per_worker_gives_the_same_rows(
+    tmp_path: Path, session: tuple[Path, Path]
+) -> None:
+    """The pool's decoder threads are a speed choice only: a pool of single-threaded decoders writes
+    exactly the rows one in-process ingest with FFmpeg's own threads does."""
+    from ciskit.cli import main
+
+    sess, proto = session
+    common = ["--protocol", str(proto), "--every-n", "10"]
+    assert main(["ingest", str(sess), "--out", str(tmp_path / "a"), "--workers", "0"] + common) == 0
+    pool = ["--workers", "2", "--decode-threads", "1"]
+    assert main(["ingest", str(sess), "--out", str(tmp_path / "b")] + pool + common) == 0
+    assert read_crops(tmp_path / "b").equals(read_crops(tmp_path / "a"))
+    assert read_takes(tmp_path / "b").equals(read_takes(tmp_path / "a"))
+
+
+@pytest.mark.parametrize(
+    ("takes", "workers", "cores", "expected"),
+    [
+        (100, None, 16, (16, 1)),  # a study: a worker per core, one decoder thread each
+        (3, None, 16, (3, 0)),  # fewer takes than cores: their decoders take the idle cores
+        (1, None, 2, (1, 0)),
+        (10, 4, 16, (4, 0)),  # a user's smaller pool leaves cores to FFmpeg's threads
+        (20, 16, 16, (16, 1)),
+        (10, 16, 16, (16, 0)),  # a pool bigger than the takes: cores would idle
+        (10, 0, 2, (0, 0)),  # in-process
+        (0, None, 8, (1, 0)),
+    ],
+)
+def test_ingest_pool_size_and_decoder_threads(
+    takes: int, workers: int | None, cores: int, expected: tuple[int, int]
+) -> None:
+    assert ingest_pool(takes, workers, cores) == expected
