@@ -37,7 +37,8 @@ from labeling.schema import REASONS
 # 4: an eye narrower than it usually is in its take does not judge the frame's blur; spot_area_rel
 # 5: the absolute sharpness floor yields to the take-relative blur in a take that is usually sharp;
 #    spot_hidden needs the spot shrunk as well (the phone's reflection splits a clean spot)
-SCORING_VERSION = 5
+# 6: a narrowed eye whose partner is closed on that frame is closing too (a blink)
+SCORING_VERSION = 6
 
 # Which thresholds feed each reason (names are protocols.loader.VALIDITY_KEYS); calibration fits these.
 REASON_THRESHOLDS: dict[str, tuple[str, ...]] = {
@@ -84,6 +85,14 @@ TAKE_RELATIVE_SHARPNESS = "sharpness_rel"
 TAKE_SPOT_SHARE = "spot_share"
 TAKE_SPOT_AREA = "spot_area_rel"
 TAKE_SHARPNESS = "sharpness_take"
+TAKE_OPENNESS_REL = "openness_rel"
+TAKE_PARTNER_OPENNESS = "partner_openness"
+# A blink closes both eyes at once. An eye under this share of its usual opening in the take, on a frame
+# whose other eye is closed, is closing with it, whatever its own openness reads: the locator often loses
+# a closing eye (no iris to follow) and measures the opening of skin or brow beside it (simulated R(1,1)
+# takes: crops 1.5-2 iris radii off at 0.37-0.47 openness while the truth lid is shut). The open end of a
+# blink is narrower than usual too, but its partner is open again by then.
+BLINK_PARTNER_OPEN_REL = 0.75
 # the spot as the take shows it where nothing hides it: this percentile of an eye's spot areas (occluders
 # and lids only ever shrink a spot, and at most a few crops of a take grow one with a bright neighbour)
 USUAL_SPOT_AREA_PCT = 75.0
@@ -123,6 +132,8 @@ MEASUREMENT_COLUMNS = (
     TAKE_SPOT_SHARE,
     TAKE_SPOT_AREA,
     TAKE_SHARPNESS,
+    TAKE_OPENNESS_REL,
+    TAKE_PARTNER_OPENNESS,
 )
 
 
@@ -273,6 +284,13 @@ def score_crops(
 
     s["eye_closed"] = _min_score(col["openness"], t["openness_min"])
     f["eye_closed"] = col["openness"] < t["openness_min"]
+    # a blink closes both eyes: a narrowed eye beside a closed one is closing too (see BLINK_PARTNER_OPEN_REL)
+    partner = col[TAKE_PARTNER_OPENNESS]
+    blinking = (partner < t["openness_min"]) & (col[TAKE_OPENNESS_REL] < BLINK_PARTNER_OPEN_REL)
+    s["eye_closed"] = np.where(
+        blinking, np.maximum(s["eye_closed"], _min_score(partner, t["openness_min"])), s["eye_closed"]
+    )
+    f["eye_closed"] |= blinking
 
     rel = col[TAKE_RELATIVE_SHARPNESS]
     # The absolute floor is for takes blurred throughout (the take-relative measure cannot see those). In a
@@ -356,7 +374,15 @@ SHARD_COLUMNS = tuple(
         [
             c
             for c in MEASUREMENT_COLUMNS
-            if c not in (TAKE_RELATIVE_SHARPNESS, TAKE_SPOT_SHARE, TAKE_SPOT_AREA, TAKE_SHARPNESS)
+            if c
+            not in (
+                TAKE_RELATIVE_SHARPNESS,
+                TAKE_SPOT_SHARE,
+                TAKE_SPOT_AREA,
+                TAKE_SHARPNESS,
+                TAKE_OPENNESS_REL,
+                TAKE_PARTNER_OPENNESS,
+            )
         ]
         + list(TAKE_MEASURE_COLUMNS)
     )
@@ -369,6 +395,10 @@ MIN_REFERENCE_CROPS = 10
 def with_take_measures(crops: pa.Table, thresholds: Thresholds) -> pa.Table:
     """``crops`` (one take's rows) with the derived columns ``sharpness_rel``, ``spot_share``,
     ``spot_area_rel`` and ``sharpness_take`` appended (float32, null where not judged).
+
+    ``openness_rel`` and ``partner_openness``: the crop's openness over its eye's median openness in the
+    take, and the other eye's openness on the same frame; a crop under BLINK_PARTNER_OPEN_REL of its
+    usual opening whose partner is closed is ``eye_closed`` (a blink closes both eyes).
 
     ``sharpness_take``: the eye's median ``sharpness`` over its judged crops in the take (null with fewer
     than MIN_REFERENCE_CROPS). Where it is at least ``sharpness_min`` the take is usually sharp, and the
@@ -446,11 +476,14 @@ def with_take_measures(crops: pa.Table, thresholds: Thresholds) -> pa.Table:
         per_frame[~np.isfinite(per_frame)] = np.nan
         out = np.exp(per_frame.min(axis=1))[inverse]
     area_rel = _spot_area_rel(crops, thresholds, out, eye, can_judge)
+    open_rel, partner = _openness_measures(crops, eye, open_)
     for name, values in (
         (TAKE_RELATIVE_SHARPNESS, out),
         (TAKE_SPOT_SHARE, share),
         (TAKE_SPOT_AREA, area_rel),
         (TAKE_SHARPNESS, sharp_take),
+        (TAKE_OPENNESS_REL, open_rel),
+        (TAKE_PARTNER_OPENNESS, partner),
     ):
         if name in crops.column_names:
             crops = crops.drop_columns([name])
@@ -458,6 +491,27 @@ def with_take_measures(crops: pa.Table, thresholds: Thresholds) -> pa.Table:
             name, pa.array(values.astype(np.float32), type=pa.float32(), from_pandas=True)
         )
     return crops
+
+
+def _openness_measures(crops: pa.Table, eye: np.ndarray, open_: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per crop: its openness over its eye's median openness over the take's in-frame crops (null with
+    fewer than MIN_REFERENCE_CROPS), and the other eye's openness on the same frame (null without one)."""
+    n = crops.num_rows
+    rel, partner = np.full(n, np.nan), np.full(n, np.nan)
+    if not n or "frame_index" not in crops.column_names:
+        return rel, partner
+    in_frame = _column(crops, "eye_in_frame", n) == 1
+    seen = in_frame & np.isfinite(open_)
+    for e in np.unique(eye):
+        mine = seen & (eye == e)
+        if mine.sum() >= MIN_REFERENCE_CROPS and np.median(open_[mine]) > 0:
+            rel[eye == e] = open_[eye == e] / np.median(open_[mine])
+    frame = np.asarray(crops.column("frame_index").to_numpy(zero_copy_only=False), np.int64)
+    at = {(int(f), str(e)): v for f, e, v, ok in zip(frame, eye, open_, seen) if ok}
+    other = {"left": "right", "right": "left"}
+    for i, (f, e) in enumerate(zip(frame, eye)):
+        partner[i] = at.get((int(f), other.get(str(e), "")), np.nan)
+    return rel, partner
 
 
 def _spot_area_rel(

@@ -263,3 +263,24 @@ def test_a_spot_split_by_the_phone_is_not_occluded_but_one_cut_smaller_is():
     # the same split spot on its own, with no take to tell its usual size: the pieces decide
     alone = score_crops(_take([rows[2 * 4]]), THR)
     assert alone.reasons_of(0) == ["spot_occluded"]
+
+
+def test_an_eye_narrowed_beside_a_closed_one_is_blinking():
+    rows = [{"frame_index": f, "eye": e, "openness": 0.7} for f in range(20) for e in ("left", "right")]
+    for r in rows:
+        f, left = r["frame_index"], r["eye"] == "left"
+        if f in (5, 6):  # a blink: the left lid is shut, the right eye's locator slid off onto the brow
+            r["openness"] = 0.1 if left else 0.45
+        if f == 7:  # the blink reopening: the left eye still closed, the right one nearly back
+            r["openness"] = 0.1 if left else 0.6
+        if f == 12 and not left:  # one narrowed eye beside an open one: no blink
+            r["openness"] = 0.4
+    table = with_take_measures(_take(rows), THR)
+    v = score_crops(table, THR)
+    closed = v.flags[:, REASONS.index("eye_closed")]
+    frames = table["frame_index"].to_numpy()
+    left = np.array(table["eye"].to_pylist()) == "left"
+    assert (closed == (np.isin(frames, (5, 6)) | (left & (frames == 7)))).all()
+    assert (v.scores["eye_closed"][closed] > 0.5).all()
+    # on its own, without its frame's other eye, a crop at 0.45 is open
+    assert score_crops(_take([rows[11]]), THR).reasons_of(0) == []
