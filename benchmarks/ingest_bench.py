@@ -10,7 +10,11 @@ the same run and on the same cores, alternately
   frames to show memory does not grow with the take.
 
 It prints each run and the medians, and the ratio ingest loop fps / ffmpeg fps (target >= 0.9): per run,
-against the mean of the ffmpeg runs just before and just after it, and the median of those. Run it niced
+against the mean of the ffmpeg runs just before and just after it, and the median of those. Then, with
+``--pool K`` (default: the cores), the same for K copies of the take ingested at once, each in its own
+process with ``--pool-threads`` decoder threads (default: ``capture.ingest.POOL_DECODE_THREADS``), as
+``ciskit ingest`` runs a study: all their frames over the time from the first frame loop's start to the
+last one's end. Run it niced
 on a quiet machine; it needs a system ffmpeg (``apt-get install ffmpeg``) and says so if missing.
 
     nice python benchmarks/ingest_bench.py --out bench-output/ingest [--duration-s 3] [--crf 18] [--repeats 2]
