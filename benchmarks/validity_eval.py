@@ -16,7 +16,10 @@ the bands are printed with the table:
   under OCC_NEG; only on clearly open eyes (a closed eye is eye_closed's).
 * spot_missing: positive when at least MISSING_OCC of the spot is hidden, or the whole spot is smaller than
   SPOT_MIN_FRAME_PX frame pixels; negative when under half is hidden and it is at least twice that size;
-  only on clearly open eyes. The simulator's positives are mostly its "lock" occlusions (a lock of hair
+  only on clearly open eyes. Both spot reasons are don't care inside an injected blur (any length): the
+  blur smears the spot, so the truth's spot is not what the frame shows, labelling names the blur as the
+  cause and masks the spot reasons, and a missed blur counts as motion_blur's miss (once, not three
+  times). The simulator's positives are mostly its "lock" occlusions (a lock of hair
   wide enough to hide the whole spot) and lids lowered over the whole spot.
 * crops the eye locator centred more than LOCATOR_MAX_RADII iris radii off the true iris show neither
   the truth's spot nor its iris: don't care for every reason but eye_closed, eye_out_of_frame and the
@@ -124,14 +127,18 @@ def truth_classes(
     on_eye = t.get("locator_err_radii", np.zeros(n)) <= LOCATOR_MAX_RADII
     in_frame = in_frame & on_eye
     is_open = is_open & on_eye
+    # inside an injected blur the spot is smeared into the iris and the truth's spot (its area, its hidden
+    # share) is not what the frame shows; labelling names the blur as the cause and hides the spot reasons
+    # it implies (labeling.validity.MASKS), and a missed blur is motion_blur's false negative already
+    spot_judged = is_open & ~t["motion_blur"]
     out = {
         "motion_blur": (
             t["motion_blur"] & (blur_radii >= BLUR_MIN_RADII) & in_frame,
             ~t["motion_blur"] & in_frame,
         ),
         "eye_closed": ((openness < OPEN_POS) & t["eye_in_frame"], (openness > OPEN_NEG) & t["eye_in_frame"]),
-        "spot_occluded": (is_open & (occ >= OCC_POS) & ~missing, is_open & (occ < OCC_NEG) & present),
-        "spot_missing": (is_open & missing, is_open & present),
+        "spot_occluded": (spot_judged & (occ >= OCC_POS) & ~missing, spot_judged & (occ < OCC_NEG) & present),
+        "spot_missing": (spot_judged & missing, spot_judged & present),
         "eye_out_of_frame": (~t["eye_in_frame"], t["eye_in_frame"]),
         "phone_pose_unknown": (np.full(n, not tag_seen), np.full(n, tag_seen)),
     }
