@@ -38,7 +38,8 @@ from labeling.schema import REASONS
 # 5: the absolute sharpness floor yields to the take-relative blur in a take that is usually sharp;
 #    spot_hidden needs the spot shrunk as well (the phone's reflection splits a clean spot)
 # 6: a narrowed eye whose partner is closed on that frame is closing too (a blink)
-SCORING_VERSION = 6
+# 7: a spot far from its eye's usual place in the take is not the spot
+SCORING_VERSION = 7
 
 # Which thresholds feed each reason (names are protocols.loader.VALIDITY_KEYS); calibration fits these.
 REASON_THRESHOLDS: dict[str, tuple[str, ...]] = {
@@ -87,6 +88,12 @@ TAKE_SPOT_AREA = "spot_area_rel"
 TAKE_SHARPNESS = "sharpness_take"
 TAKE_OPENNESS_REL = "openness_rel"
 TAKE_PARTNER_OPENNESS = "partner_openness"
+TAKE_SPOT_MOVED = "spot_moved_radii"
+# The spot's place on the cornea is fixed by the take's pose and field, and the subject looks at the phone
+# throughout: a "spot" this far (limbus radii) from where the eye's spot usually lies in the take is a
+# bright patch of iris, sclera or lid the search found because something hides the spot (simulated clean
+# spots stay within 0.6 of their usual place, the locator's wander included).
+SPOT_MOVED_RADII = 0.8
 # A blink closes both eyes at once. An eye under this share of its usual opening in the take, on a frame
 # whose other eye is closed, is closing with it, whatever its own openness reads: the locator often loses
 # a closing eye (no iris to follow) and measures the opening of skin or brow beside it (simulated R(1,1)
@@ -134,6 +141,7 @@ MEASUREMENT_COLUMNS = (
     TAKE_SHARPNESS,
     TAKE_OPENNESS_REL,
     TAKE_PARTNER_OPENNESS,
+    TAKE_SPOT_MOVED,
 )
 
 
@@ -347,6 +355,16 @@ def score_crops(
         hidden_away, np.maximum(s["spot_occluded"], col[TAKE_SPOT_SHARE]), s["spot_occluded"]
     )
     f["spot_occluded"] |= hidden_away
+    # a spot found far from where this eye's spot lies all take long is something else: the spot is hidden
+    moved_away = (
+        present & (col[TAKE_SPOT_MOVED] > SPOT_MOVED_RADII) & (col[TAKE_SPOT_SHARE] >= USUAL_SPOT_SHARE)
+    )
+    s["spot_occluded"] = np.where(
+        moved_away,
+        np.maximum(s["spot_occluded"], _max_score(col[TAKE_SPOT_MOVED], SPOT_MOVED_RADII)),
+        s["spot_occluded"],
+    )
+    f["spot_occluded"] |= moved_away
 
     s["overexposed"] = _max_score(col["exposure_over"], t["exposure_over_max"])
     f["overexposed"] = col["exposure_over"] > t["exposure_over_max"]
@@ -382,6 +400,7 @@ SHARD_COLUMNS = tuple(
                 TAKE_SHARPNESS,
                 TAKE_OPENNESS_REL,
                 TAKE_PARTNER_OPENNESS,
+                TAKE_SPOT_MOVED,
             )
         ]
         + list(TAKE_MEASURE_COLUMNS)
@@ -475,7 +494,7 @@ def with_take_measures(crops: pa.Table, thresholds: Thresholds) -> pa.Table:
         np.maximum.at(per_frame, inverse[have], logs[have])
         per_frame[~np.isfinite(per_frame)] = np.nan
         out = np.exp(per_frame.min(axis=1))[inverse]
-    area_rel = _spot_area_rel(crops, thresholds, out, eye, can_judge)
+    area_rel, moved = _spot_area_rel(crops, thresholds, out, eye, can_judge)
     open_rel, partner = _openness_measures(crops, eye, open_)
     for name, values in (
         (TAKE_RELATIVE_SHARPNESS, out),
@@ -484,6 +503,7 @@ def with_take_measures(crops: pa.Table, thresholds: Thresholds) -> pa.Table:
         (TAKE_SHARPNESS, sharp_take),
         (TAKE_OPENNESS_REL, open_rel),
         (TAKE_PARTNER_OPENNESS, partner),
+        (TAKE_SPOT_MOVED, moved),
     ):
         if name in crops.column_names:
             crops = crops.drop_columns([name])
@@ -516,14 +536,16 @@ def _openness_measures(crops: pa.Table, eye: np.ndarray, open_: np.ndarray) -> t
 
 def _spot_area_rel(
     crops: pa.Table, thresholds: Thresholds, sharpness_rel: np.ndarray, eye: np.ndarray, can_judge: np.ndarray
-) -> np.ndarray:
-    """Each crop's spot area over its eye's usual spot area in the take (see :func:`with_take_measures`);
-    ``eye`` and ``can_judge`` (in frame, open enough) are that function's, per crop."""
+) -> tuple[np.ndarray, np.ndarray]:
+    """Each crop's spot area over its eye's usual spot area in the take, and its spot's distance from
+    where the eye's spot usually lies (limbus radii), see :func:`with_take_measures`; ``eye`` and
+    ``can_judge`` (in frame, open enough) are that function's, per crop."""
     n = crops.num_rows
     out = np.full(n, np.nan)
-    need = ("spot_present", "spot_area_px", "iris_radius_px", "crop_px")
+    moved = np.full(n, np.nan)
+    need = ("spot_present", "spot_area_px", "iris_radius_px", "crop_px", "spot_cx_px", "spot_cy_px")
     if not n or any(c not in crops.column_names for c in need):
-        return out
+        return out, moved
     from capture import CROP_IRIS_RADII
 
     # in frame pixels: the crop's scale follows the locator's iris radius, which wavers from frame to
@@ -540,14 +562,15 @@ def _spot_area_rel(
     dy = (_column(crops, "spot_cy_px", n) - (crop_px - 1) / 2) / radius
     for e in np.unique(eye):
         mine = judged & (eye == e)
+        here = present & (eye == e)
         if mine.sum() >= MIN_REFERENCE_CROPS:
             off = np.hypot(dx - np.nanmedian(dx[mine]), dy - np.nanmedian(dy[mine]))
+            moved[here] = off[here]
             mine &= ~(off > USUAL_SPOT_PLACE_RADII)
         if mine.sum() >= MIN_REFERENCE_CROPS:
             usual = float(np.percentile(area[mine], USUAL_SPOT_AREA_PCT))
-            here = present & (eye == e)
             out[here] = area[here] / usual
-    return out
+    return out, moved
 
 
 def _steepness_matrix(col: pa.ChunkedArray | pa.Array, n: int) -> np.ndarray:

@@ -215,8 +215,12 @@ def test_a_spot_much_smaller_than_the_take_shows_it_is_occluded():
     left = np.array(table["eye"].to_pylist()) == "left"
     frames = table["frame_index"].to_numpy()
     hidden = left & np.isin(frames, (5, 6, 7, 8))
-    assert all(v.reasons_of(i) == ["spot_occluded"] for i in np.nonzero(hidden)[0])
-    assert v.valid[~hidden].all()  # the patch itself is the validity's blind spot: a spot where none is
+    # the patch found where the lock hides the spot lies far from the eye's usual spot: not the spot
+    patch = left & (frames >= 20)
+    assert all(v.reasons_of(i) == ["spot_occluded"] for i in np.nonzero(hidden | patch)[0])
+    assert v.valid[~hidden & ~patch].all()
+    moved = table["spot_moved_radii"].to_numpy(zero_copy_only=False)
+    assert moved[patch].min() > 0.8 and moved[left & ~patch].max() < 0.1
     rel = table["spot_area_rel"].to_numpy(zero_copy_only=False)
     assert np.allclose(rel[left & np.isin(frames, (10, 11, 12, 13, 14))], 1.0)
     # without enough crops of an eye there is no usual size, and nothing is judged against one
