@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 import yaml
@@ -52,7 +53,8 @@ def test_rotation_set_relative_rotations(shared_data: Path) -> None:
         rel = rotation_angle_deg(poses[a].R_tag.T @ poses[b].R_tag)
         assert rel == pytest.approx(10.0, abs=2.0), (a, b, rel)
     # Every accepted pair, however far apart: the issue asks for 2 degrees; with the given K the worst
-    # pair (-20, +40) is 5.8 off (8.1 before the Levenberg-Marquardt refinement). docs/ingest.md has why.
+    # pair (-20, +40) is 5.8 off (8.1 before the Levenberg-Marquardt refinement). With intrinsics that fit
+    # the photos it is 1.85 (the next test); docs/ingest.md has why.
     worst = max(
         abs(rotation_angle_deg(poses[a].R_tag.T @ poses[b].R_tag) - abs(a - b))
         for a in ok
@@ -60,6 +62,51 @@ def test_rotation_set_relative_rotations(shared_data: Path) -> None:
         if a < b
     )
     assert worst < 6.5
+
+
+def test_rotation_set_within_2_degrees_with_intrinsics_calibrated_from_its_photos(shared_data: Path) -> None:
+    """The issue's 2 degrees, for every pair of accepted photos, once the intrinsics fit the photos.
+
+    The given K does not: a planar calibration (cv2.calibrateCamera, no distortion) over the tag corners of
+    the 10 photos it accepts, without the file names, moves its principal point 25 px (396 -> 372) and its
+    aspect ratio from 1.009 to 0.993, and with that K every pair of the 13 photos it then accepts (the
+    head-on ones are no longer ambiguous) lies within 1.9 degrees of the names' difference (median 0.65;
+    5.8 worst with the given K). The distance also comes out the 0.21 m measured, not the nominal 0.30.
+    """
+    info = yaml.safe_load((shared_data / "apriltag" / "test_info.yaml").read_text())["rotation_test"]
+    size = (info["width"], info["height"])
+    given = CameraIntrinsics(*size, np.array(info["K"]).reshape(3, 3))
+    tag = AprilTagSpec("tag36h11", 76, info["tag_size"], (0.0, 1.0, 0.0))
+    limits = {"decision_margin_min": 20}
+    photos = {a: shared_data / "apriltag" / f"test_image_rotation_{a}.png" for a in range(-70, 71, 10)}
+    first = {a: estimate_phone_pose(p, given, tag, limits) for a, p in photos.items()}
+    views = [a for a, p in first.items() if p.ok]
+    s = info["tag_size"] / 2
+    corners_tag = np.array([[-s, s, 0], [s, s, 0], [s, -s, 0], [-s, -s, 0]], np.float32)
+    no_distortion = cv2.CALIB_ZERO_TANGENT_DIST | cv2.CALIB_FIX_K1 | cv2.CALIB_FIX_K2 | cv2.CALIB_FIX_K3
+    rms, K, *_ = cv2.calibrateCamera(
+        [corners_tag] * len(views),
+        [np.asarray(first[a].corners_px, np.float32) for a in views],
+        size,
+        given.K.copy(),
+        np.zeros(5),
+        flags=cv2.CALIB_USE_INTRINSIC_GUESS | no_distortion,
+    )
+    assert rms < 0.25
+    calibrated = CameraIntrinsics(*size, K)
+    poses = {a: estimate_phone_pose(p, calibrated, tag, limits) for a, p in photos.items()}
+    ok = sorted(a for a, p in poses.items() if p.ok)
+    assert set(ok) >= set(views) and len(ok) >= 12
+    errors = {
+        (a, b): abs(rotation_angle_deg(poses[a].R_tag.T @ poses[b].R_tag) - abs(a - b))
+        for a in ok
+        for b in ok
+        if a < b
+    }
+    worst = max(errors, key=errors.__getitem__)
+    assert errors[worst] < 2.0, (worst, errors[worst])
+    for a in ok:
+        assert float(np.linalg.norm(poses[a].C_tag_m)) == pytest.approx(0.21, abs=0.01)
 
 
 @pytest.mark.parametrize("angles", [(25, -15, 3), (-30, 20, -10), (10, 35, 90)])
