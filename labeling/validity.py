@@ -37,9 +37,11 @@ from labeling.schema import REASONS
 # 4: an eye narrower than it usually is in its take does not judge the frame's blur; spot_area_rel
 # 5: the absolute sharpness floor yields to the take-relative blur in a take that is usually sharp;
 #    spot_hidden needs the spot shrunk as well (the phone's reflection splits a clean spot)
-# 6: a narrowed eye whose partner is closed on that frame is closing too (a blink)
+# 6: a narrowed eye whose partner is closed on that frame is closing too (a blink; reverted in 8)
 # 7: a spot far from its eye's usual place in the take is not the spot
-SCORING_VERSION = 7
+# 8: no blink partner (it flagged open eyes beside a lowered lid on held-out seeds)
+# 9: the reference sharpness is the eye's median within REFERENCE_WINDOW_S, not over the whole take
+SCORING_VERSION = 9
 
 # Which thresholds feed each reason (names are protocols.loader.VALIDITY_KEYS); calibration fits these.
 REASON_THRESHOLDS: dict[str, tuple[str, ...]] = {
@@ -73,6 +75,7 @@ TAKE_MEASURE_COLUMNS = (
     "eye_in_frame",
     "openness",
     "sharpness",
+    "time_s",
     "edge_steepness",
     "spot_present",
     "spot_area_px",
@@ -86,20 +89,12 @@ TAKE_RELATIVE_SHARPNESS = "sharpness_rel"
 TAKE_SPOT_SHARE = "spot_share"
 TAKE_SPOT_AREA = "spot_area_rel"
 TAKE_SHARPNESS = "sharpness_take"
-TAKE_OPENNESS_REL = "openness_rel"
-TAKE_PARTNER_OPENNESS = "partner_openness"
 TAKE_SPOT_MOVED = "spot_moved_radii"
 # The spot's place on the cornea is fixed by the take's pose and field, and the subject looks at the phone
 # throughout: a "spot" this far (limbus radii) from where the eye's spot usually lies in the take is a
 # bright patch of iris, sclera or lid the search found because something hides the spot (simulated clean
 # spots stay within 0.6 of their usual place, the locator's wander included).
 SPOT_MOVED_RADII = 0.8
-# A blink closes both eyes at once. An eye under this share of its usual opening in the take, on a frame
-# whose other eye is closed, is closing with it, whatever its own openness reads: the locator often loses
-# a closing eye (no iris to follow) and measures the opening of skin or brow beside it (simulated R(1,1)
-# takes: crops 1.5-2 iris radii off at 0.37-0.47 openness while the truth lid is shut). The open end of a
-# blink is narrower than usual too, but its partner is open again by then.
-BLINK_PARTNER_OPEN_REL = 0.75
 # the spot as the take shows it where nothing hides it: this percentile of an eye's spot areas (occluders
 # and lids only ever shrink a spot, and at most a few crops of a take grow one with a bright neighbour)
 USUAL_SPOT_AREA_PCT = 75.0
@@ -139,8 +134,6 @@ MEASUREMENT_COLUMNS = (
     TAKE_SPOT_SHARE,
     TAKE_SPOT_AREA,
     TAKE_SHARPNESS,
-    TAKE_OPENNESS_REL,
-    TAKE_PARTNER_OPENNESS,
     TAKE_SPOT_MOVED,
 )
 
@@ -292,13 +285,6 @@ def score_crops(
 
     s["eye_closed"] = _min_score(col["openness"], t["openness_min"])
     f["eye_closed"] = col["openness"] < t["openness_min"]
-    # a blink closes both eyes: a narrowed eye beside a closed one is closing too (see BLINK_PARTNER_OPEN_REL)
-    partner = col[TAKE_PARTNER_OPENNESS]
-    blinking = (partner < t["openness_min"]) & (col[TAKE_OPENNESS_REL] < BLINK_PARTNER_OPEN_REL)
-    s["eye_closed"] = np.where(
-        blinking, np.maximum(s["eye_closed"], _min_score(partner, t["openness_min"])), s["eye_closed"]
-    )
-    f["eye_closed"] |= blinking
 
     rel = col[TAKE_RELATIVE_SHARPNESS]
     # The absolute floor is for takes blurred throughout (the take-relative measure cannot see those). In a
@@ -398,8 +384,6 @@ SHARD_COLUMNS = tuple(
                 TAKE_SPOT_SHARE,
                 TAKE_SPOT_AREA,
                 TAKE_SHARPNESS,
-                TAKE_OPENNESS_REL,
-                TAKE_PARTNER_OPENNESS,
                 TAKE_SPOT_MOVED,
             )
         ]
@@ -409,15 +393,16 @@ SHARD_COLUMNS = tuple(
 
 # A take's eye needs this many judged crops for its own reference sharpness (fewer: no relative measure).
 MIN_REFERENCE_CROPS = 10
+# ... and its reference is the median over its judged crops within this many seconds of the crop (the
+# whole take's where the window holds fewer than MIN_REFERENCE_CROPS): the eyes' edges change with where
+# they look (simulated gaze periods of 0.8 s read 0.74 of the take's median, all "blurred"), while a blur
+# lasts 0.07-0.25 s, a small part of a 1 s window
+REFERENCE_WINDOW_S = 0.5
 
 
 def with_take_measures(crops: pa.Table, thresholds: Thresholds) -> pa.Table:
     """``crops`` (one take's rows) with the derived columns ``sharpness_rel``, ``spot_share``,
     ``spot_area_rel`` and ``sharpness_take`` appended (float32, null where not judged).
-
-    ``openness_rel`` and ``partner_openness``: the crop's openness over its eye's median openness in the
-    take, and the other eye's openness on the same frame; a crop under BLINK_PARTNER_OPEN_REL of its
-    usual opening whose partner is closed is ``eye_closed`` (a blink closes both eyes).
 
     ``sharpness_take``: the eye's median ``sharpness`` over its judged crops in the take (null with fewer
     than MIN_REFERENCE_CROPS). Where it is at least ``sharpness_min`` the take is usually sharp, and the
@@ -442,7 +427,9 @@ def with_take_measures(crops: pa.Table, thresholds: Thresholds) -> pa.Table:
     An absolute sharpness does not carry across cameras, focus and eyes, so blur is also judged against
     the take itself: for each eye, the median of each of the four directional edge steepnesses
     (CROP_SCHEMA ``edge_steepness``) over its crops that can be judged (in frame, at least
-    ``blur_openness_min`` open: a narrower eye shows too few edges of its own) is its reference. Per
+    ``blur_openness_min`` open: a narrower eye shows too few edges of its own) within
+    REFERENCE_WINDOW_S of the crop (``time_s``; over the whole take where the window holds fewer than
+    MIN_REFERENCE_CROPS) is its reference: the edges change with where the eyes look. Per
     direction, the frame keeps the sharpest of its judged eyes' ratios to their references (a shake or a
     defocus blurs the whole frame, both eyes alike, while a strand or a lid over one eye only takes away
     that eye's edges; and a frame's open eye speaks for a narrow one), and the most blurred direction is
@@ -477,17 +464,18 @@ def with_take_measures(crops: pa.Table, thresholds: Thresholds) -> pa.Table:
     if n and "edge_steepness" in crops.column_names:
         steep = _steepness_matrix(crops.column("edge_steepness"), n)
         frame = np.asarray(crops.column("frame_index").to_numpy(zero_copy_only=False), np.int64)
+        when = _column(crops, "time_s", n) if "time_s" in crops.column_names else frame / 30.0
         judged = can_judge & np.isfinite(steep).all(axis=1) & (steep > 0).all(axis=1)
         logs = np.full((n, 4), np.nan)
         for e in np.unique(eye):
             mine = judged & (eye == e)
             if mine.sum() >= MIN_REFERENCE_CROPS:
-                ref = np.median(steep[mine], axis=0)
+                ref = _local_reference(steep, mine, when)
                 # an eye narrower than it usually is in the take (a blink on its way, a lowered lid) shows
                 # fewer of its edges: it does not speak for the frame's sharpness
                 usual = (eye == e) & (open_ >= thresholds["blur_openness_rel_min"] * np.median(open_[mine]))
                 speaks = mine & usual
-                logs[speaks] = np.log(steep[speaks] / ref)
+                logs[speaks] = np.log(steep[speaks] / ref[speaks])
         frames, inverse = np.unique(frame, return_inverse=True)
         have = np.isfinite(logs[:, 0])
         per_frame = np.full((len(frames), 4), -np.inf)
@@ -495,14 +483,11 @@ def with_take_measures(crops: pa.Table, thresholds: Thresholds) -> pa.Table:
         per_frame[~np.isfinite(per_frame)] = np.nan
         out = np.exp(per_frame.min(axis=1))[inverse]
     area_rel, moved = _spot_area_rel(crops, thresholds, out, eye, can_judge)
-    open_rel, partner = _openness_measures(crops, eye, open_)
     for name, values in (
         (TAKE_RELATIVE_SHARPNESS, out),
         (TAKE_SPOT_SHARE, share),
         (TAKE_SPOT_AREA, area_rel),
         (TAKE_SHARPNESS, sharp_take),
-        (TAKE_OPENNESS_REL, open_rel),
-        (TAKE_PARTNER_OPENNESS, partner),
         (TAKE_SPOT_MOVED, moved),
     ):
         if name in crops.column_names:
@@ -511,27 +496,6 @@ def with_take_measures(crops: pa.Table, thresholds: Thresholds) -> pa.Table:
             name, pa.array(values.astype(np.float32), type=pa.float32(), from_pandas=True)
         )
     return crops
-
-
-def _openness_measures(crops: pa.Table, eye: np.ndarray, open_: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Per crop: its openness over its eye's median openness over the take's in-frame crops (null with
-    fewer than MIN_REFERENCE_CROPS), and the other eye's openness on the same frame (null without one)."""
-    n = crops.num_rows
-    rel, partner = np.full(n, np.nan), np.full(n, np.nan)
-    if not n or "frame_index" not in crops.column_names:
-        return rel, partner
-    in_frame = _column(crops, "eye_in_frame", n) == 1
-    seen = in_frame & np.isfinite(open_)
-    for e in np.unique(eye):
-        mine = seen & (eye == e)
-        if mine.sum() >= MIN_REFERENCE_CROPS and np.median(open_[mine]) > 0:
-            rel[eye == e] = open_[eye == e] / np.median(open_[mine])
-    frame = np.asarray(crops.column("frame_index").to_numpy(zero_copy_only=False), np.int64)
-    at = {(int(f), str(e)): v for f, e, v, ok in zip(frame, eye, open_, seen) if ok}
-    other = {"left": "right", "right": "left"}
-    for i, (f, e) in enumerate(zip(frame, eye)):
-        partner[i] = at.get((int(f), other.get(str(e), "")), np.nan)
-    return rel, partner
 
 
 def _spot_area_rel(
@@ -571,6 +535,21 @@ def _spot_area_rel(
             usual = float(np.percentile(area[mine], USUAL_SPOT_AREA_PCT))
             out[here] = area[here] / usual
     return out, moved
+
+
+def _local_reference(steep: np.ndarray, mine: np.ndarray, when: np.ndarray) -> np.ndarray:
+    """(n, 4): per crop, the median edge steepness of ``mine`` (one eye's judged crops) within
+    REFERENCE_WINDOW_S of it; the median over all of ``mine`` where the window holds too few."""
+    whole = np.median(steep[mine], axis=0)
+    ref = np.broadcast_to(whole, steep.shape).copy()
+    idx = np.nonzero(mine)[0]
+    order = idx[np.argsort(when[idx], kind="stable")]
+    t = when[order]
+    lo = np.searchsorted(t, when - REFERENCE_WINDOW_S, side="left")
+    hi = np.searchsorted(t, when + REFERENCE_WINDOW_S, side="right")
+    for i in np.nonzero(hi - lo >= MIN_REFERENCE_CROPS)[0]:
+        ref[i] = np.median(steep[order[lo[i] : hi[i]]], axis=0)
+    return ref
 
 
 def _steepness_matrix(col: pa.ChunkedArray | pa.Array, n: int) -> np.ndarray:

@@ -54,7 +54,7 @@ validity:
   spot_area_min_px: 6
   spot_occluded_max: 0.3
   spot_edge_cut_max: 0.4
-  spot_hidden_max: 0.4
+  spot_hidden_max: 0.7
   spot_area_rel_min: 0.4
   exposure_over_max: 0.2
   exposure_under_max: 0.6

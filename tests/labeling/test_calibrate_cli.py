@@ -16,20 +16,18 @@ def hand_work(make_work_dir, tmp_path):
     """40 crops: sharpness spread over 0.05..0.6 and openness over 0.1..0.9; a person saw blur below 0.2
     and a closed eye below 0.25, not where the demo protocol puts its thresholds. No directional edge
     steepness (as ingested before it existed): the absolute sharpness alone decides blur, and that is
-    the threshold to fit (a take-relative measure would yield the floor to a take this sharp). One eye a
-    frame: each openness is judged on its own (two independent eyes in a frame are no blink pair)."""
+    the threshold to fit (a take-relative measure would yield the floor to a take this sharp)."""
     rng = np.random.default_rng(3)
     sharp = rng.uniform(0.05, 0.6, 40)
     openness = rng.uniform(0.1, 0.9, 40)
     meas = [
-        {"sharpness": float(s), "openness": float(o), "edge_steepness": None, "frame_index": i}
-        for i, (s, o) in enumerate(zip(sharp, openness))
+        {"sharpness": float(s), "openness": float(o), "edge_steepness": None} for s, o in zip(sharp, openness)
     ]
     work = make_work_dir({TAKE: meas})
     lines = ["crop_id,verdict"]
     for i, (s, o) in enumerate(zip(sharp, openness)):
         verdict = "eye_closed" if o < 0.25 else "motion_blur" if s < 0.2 else "valid"  # root cause first
-        lines.append(f"S01-D2/{TAKE}/{i}/{('left', 'right')[i % 2]},{verdict}")
+        lines.append(f"S01-D2/{TAKE}/{i // 2}/{('left', 'right')[i % 2]},{verdict}")
     csv_path = tmp_path / "hand.csv"
     csv_path.write_text("\n".join(lines) + "\n")
     return work, csv_path, sharp, openness

@@ -27,7 +27,7 @@ CASES = [
     ({"spot_under_lid": 0.5}, ["spot_occluded"]),
     ({"spot_edge_cut": 0.6}, ["spot_occluded"]),
     ({"spot_hidden": 0.8}, ["spot_occluded"]),
-    ({"spot_hidden": 0.3}, []),
+    ({"spot_hidden": 0.5}, []),
     ({"exposure_over": 0.5}, ["overexposed"]),
     ({"exposure_under": 0.9}, ["underexposed"]),
     ({"face_found": False, "face_score": None, "sharpness": None, "spot_present": None}, ["no_face"]),
@@ -256,7 +256,7 @@ def test_a_spot_split_by_the_phone_is_not_occluded_but_one_cut_smaller_is():
             # the phone's dark reflection splits the clean spot in two: pieces, wide apart, full size
             r |= {"spot_hidden": 0.8, "spot_edge_cut": 0.42, "spot_area_px": 66.0}
         if r["eye"] == "left" and f in (15, 16):
-            r |= {"spot_hidden": 0.5, "spot_area_px": 30.0}  # a strand cut it and hid half of it
+            r |= {"spot_hidden": 0.75, "spot_area_px": 30.0}  # a strand cut it and hid half of it
     table = with_take_measures(_take(rows), THR)
     v = score_crops(table, THR)
     left = np.array(table["eye"].to_pylist()) == "left"
@@ -269,22 +269,16 @@ def test_a_spot_split_by_the_phone_is_not_occluded_but_one_cut_smaller_is():
     assert alone.reasons_of(0) == ["spot_occluded"]
 
 
-def test_an_eye_narrowed_beside_a_closed_one_is_blinking():
-    rows = [{"frame_index": f, "eye": e, "openness": 0.7} for f in range(20) for e in ("left", "right")]
+def test_the_reference_sharpness_follows_where_the_eyes_look():
+    # 90 frames at 30 fps; over frames 0-29 the eyes look elsewhere and every edge reads 0.7 of its
+    # steepness elsewhere in the take (a take-wide median would call that second "blurred"); frame 15
+    # is a real shake within it and frame 60 one outside it
+    rows = _blurred_take(frames=90, blurred=(15, 60))
     for r in rows:
-        f, left = r["frame_index"], r["eye"] == "left"
-        if f in (5, 6):  # a blink: the left lid is shut, the right eye's locator slid off onto the brow
-            r["openness"] = 0.1 if left else 0.45
-        if f == 7:  # the blink reopening: the left eye still closed, the right one nearly back
-            r["openness"] = 0.1 if left else 0.6
-        if f == 12 and not left:  # one narrowed eye beside an open one: no blink
-            r["openness"] = 0.4
+        if r["frame_index"] < 30:
+            r["edge_steepness"] = [0.7 * v for v in r["edge_steepness"]]
+            r["sharpness"] = min(r["edge_steepness"])
     table = with_take_measures(_take(rows), THR)
-    v = score_crops(table, THR)
-    closed = v.flags[:, REASONS.index("eye_closed")]
     frames = table["frame_index"].to_numpy()
-    left = np.array(table["eye"].to_pylist()) == "left"
-    assert (closed == (np.isin(frames, (5, 6)) | (left & (frames == 7)))).all()
-    assert (v.scores["eye_closed"][closed] > 0.5).all()
-    # on its own, without its frame's other eye, a crop at 0.45 is open
-    assert score_crops(_take([rows[11]]), THR).reasons_of(0) == []
+    flags = score_crops(table, THR).flags[:, REASONS.index("motion_blur")]
+    assert (flags == np.isin(frames, (15, 60))).all()
