@@ -290,12 +290,12 @@ def crop_video(
                     rows.append(
                         (frame.index, frame.time_s, eye, found.face_found, found.face_score, cut, tracked)
                         + (None,) * 3
-                        + (iod, None, None, None, None)
+                        + (iod, None, None, None, None, None)
                     )
                 else:
                     rows.append(
                         (frame.index, frame.time_s, eye, found.face_found, found.face_score, cut, tracked)
-                        + (st.x_px, st.y_px, st.radius_px, iod, st.openness, st.blink_score)
+                        + (st.x_px, st.y_px, st.radius_px, iod, st.openness, st.blink_score, st.fitted)
                         + ((crop_px, px_per_mm) if cut else (None, None))
                     )
                 jpegs.append(None)
@@ -331,6 +331,7 @@ _ROW_COLUMNS = (
     "inter_ocular_px",
     "openness",
     "blink_score",
+    "iris_fitted",
     "crop_px",
     "crop_px_per_mm",
 )

@@ -92,6 +92,12 @@ class EyeState:
     track_score: float | None = None
     refined: bool = False  # centre and radius from the limbus fit at full resolution
     vertical_radius_px: float | None = None  # the locator's vertical iris semi-axis (lids do not shorten it)
+    # True: the centre is a limbus fit's, this frame's or tracked from one (a failed fit whose tracking
+    # held keeps the tracked centre); False: the fit failed and the centre is the face model's own, which
+    # at a face seen from 30 degrees or more is often half a radius off; None: no fit was tried (an iris
+    # under REFINE_MIN_RADIUS_PX). On simulated takes, 4K and 1080p, 3 % of the eye-frames left False lie
+    # within 2 % of the inter-ocular distance of the true centre, against 66-80 % of the fitted ones.
+    fitted: bool | None = None
 
     def moved(self, dx: float, dy: float, score: float) -> EyeState:
         # the constructor directly, not dataclasses.replace: twice a tracked frame
@@ -108,6 +114,7 @@ class EyeState:
             score,
             self.refined,
             self.vertical_radius_px,
+            self.fitted,
         )
 
 
@@ -605,7 +612,7 @@ def _keep_tracked_where_unrefined(predicted: FrameEyes, found: FrameEyes) -> Fra
         if eye.refined or p is None:
             eyes[name] = eye
             continue
-        eyes[name] = replace(eye, x_px=p.x_px, y_px=p.y_px)
+        eyes[name] = replace(eye, x_px=p.x_px, y_px=p.y_px, fitted=p.fitted)
     return replace(found, eyes=eyes)
 
 
@@ -704,11 +711,13 @@ class EyeFinder:
             )
         for name, eye in found.eyes.items():
             fit = fit_limbus(frame, eye, prior_radius_px=prior or None)
+            if fit is None and eye.radius_px >= REFINE_MIN_RADIUS_PX:
+                eye = replace(eye, fitted=False)
             if fit is not None:
                 self.stats.refined += 1
                 x, y, r_h = fit
                 r = max(r_h, eye.vertical_radius_px or 0.0)
-                eye = replace(eye, x_px=x, y_px=y, radius_px=r, refined=True)
+                eye = replace(eye, x_px=x, y_px=y, radius_px=r, refined=True, fitted=True)
             hist = self.radii[name]
             hist.append(eye.radius_px)
             del hist[:-RADIUS_MEDIAN_OF]

@@ -36,7 +36,7 @@ from protocols import PlannedTake, Protocol, atomic_path, load_protocol
 
 log = logging.getLogger(__name__)
 
-INGEST_VERSION = "1"
+INGEST_VERSION = "2"  # 2: iris_fitted
 FINGERPRINT_KEY = b"ciskit.source_fingerprint"
 
 

@@ -111,6 +111,10 @@ CROP_SCHEMA = pa.schema(
         pa.field("inter_ocular_px", pa.float32()),
         pa.field("openness", pa.float32()),  # eyelid opening / iris diameter; ~1 open, ~0 closed
         pa.field("blink_score", pa.float32()),  # the locator's own blink score where it has one
+        # the iris centre is a limbus fit's (this frame's or tracked from one); false: the fit was tried and
+        # failed, so it is the face model's own (often half a radius off at oblique views); null: no eye,
+        # or an iris too small to fit (capture.eyes.REFINE_MIN_RADIUS_PX)
+        pa.field("iris_fitted", pa.bool_()),
         # the crop: square, centred on the iris, side = CROP_IRIS_RADII iris radii, resampled to crop_px
         pa.field("crop_jpeg", pa.binary()),  # null when no crop could be cut
         pa.field("crop_px", pa.int16()),

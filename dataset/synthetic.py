@@ -230,6 +230,7 @@ def _crop_rows(
         "inter_ocular_px": np.full(n, 120.0, np.float32),
         "openness": rng.uniform(0.6, 1.0, n).astype(np.float32),
         "blink_score": rng.uniform(0, 0.2, n).astype(np.float32),
+        "iris_fitted": [None] * n,  # a 6 px iris is too small for the limbus fit (capture.eyes)
         "crop_jpeg": images,
         "crop_px": np.full(n, crop_px, np.int16),
         "crop_px_per_mm": np.full(n, crop_px / (2 * 2.6 * 5.5), np.float32),

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 
@@ -138,3 +139,28 @@ def test_pairwise_sum_is_numpys_row_sum_bit_for_bit() -> None:
     mean = pairwise_sum(d, axis=1)
     np.true_divide(mean, np.intp(17), out=mean, casting="unsafe")
     assert np.array_equal(mean, np.ascontiguousarray(np.moveaxis(d, 1, -1)).mean(axis=-1))
+
+
+def test_iris_fitted_tells_a_limbus_fit_from_the_face_models_guess(
+    tmp_path: Path, shared_data: Path, locator: FaceLocator
+) -> None:
+    """crop_video's iris_fitted: True where the limbus fit placed the centre; False where the fit was
+    tried and failed, so the centre is the face model's (here both irises are painted over with the skin
+    beside them: no limbus to fit); null where the iris is too small to try (the same face at a third)."""
+    from capture.crops import crop_video
+
+    rgb = load_face(shared_data, "fr_obama-1080p.jpg")
+    found = locator.detect(rgb)
+    assert found.face_found
+    painted = rgb.copy()
+    for eye in found.eyes.values():
+        r = eye.radius_px
+        skin = rgb[int(eye.y_px + 3.5 * r), int(eye.x_px)].tolist()  # the cheek below the eye
+        cv2.circle(painted, (round(eye.x_px), round(eye.y_px)), round(1.4 * r), skin, -1)
+    small = cv2.resize(rgb, (rgb.shape[1] // 3 // 2 * 2, rgb.shape[0] // 3 // 2 * 2))
+    fitted = {}
+    for name, img in (("sharp", rgb), ("painted", painted), ("small", small)):
+        video = encode_video(tmp_path / f"{name}.mp4", [img] * 3)
+        table = crop_video(video, name, "s").table
+        fitted[name] = {v for v, e in zip(table["iris_fitted"].to_pylist(), table["eye"].to_pylist()) if e}
+    assert fitted == {"sharp": {True}, "painted": {False}, "small": {None}}

@@ -122,6 +122,7 @@ def test_eye_centres_within_2_percent_of_inter_ocular_distance(sim: dict) -> Non
     assert err[frontal].median() < 0.012
     assert err.max() < 0.04, err.describe()
     assert df.tracked.mean() > 0.5  # and most of those frames were tracked, not detected
+    assert df.iris_fitted.mean() > 0.9  # the centre is a limbus fit's (not the face model's) nearly always
 
 
 def test_crop_scale_is_the_truths(sim: dict) -> None:
