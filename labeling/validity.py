@@ -402,7 +402,8 @@ REFERENCE_WINDOW_S = 0.5
 
 def with_take_measures(crops: pa.Table, thresholds: Thresholds) -> pa.Table:
     """``crops`` (one take's rows) with the derived columns ``sharpness_rel``, ``spot_share``,
-    ``spot_area_rel`` and ``sharpness_take`` appended (float32, null where not judged).
+    ``spot_area_rel``, ``sharpness_take`` and ``spot_moved_radii`` appended (float32, null where not
+    judged; ``spot_moved_radii``: see :data:`SPOT_MOVED_RADII`).
 
     ``sharpness_take``: the eye's median ``sharpness`` over its judged crops in the take (null with fewer
     than MIN_REFERENCE_CROPS). Where it is at least ``sharpness_min`` the take is usually sharp, and the
@@ -470,7 +471,7 @@ def with_take_measures(crops: pa.Table, thresholds: Thresholds) -> pa.Table:
         for e in np.unique(eye):
             mine = judged & (eye == e)
             if mine.sum() >= MIN_REFERENCE_CROPS:
-                ref = _local_reference(steep, mine, when)
+                ref = _local_reference(steep, mine, mine, when)
                 # an eye narrower than it usually is in the take (a blink on its way, a lowered lid) shows
                 # fewer of its edges: it does not speak for the frame's sharpness
                 usual = (eye == e) & (open_ >= thresholds["blur_openness_rel_min"] * np.median(open_[mine]))
@@ -537,17 +538,17 @@ def _spot_area_rel(
     return out, moved
 
 
-def _local_reference(steep: np.ndarray, mine: np.ndarray, when: np.ndarray) -> np.ndarray:
-    """(n, 4): per crop, the median edge steepness of ``mine`` (one eye's judged crops) within
-    REFERENCE_WINDOW_S of it; the median over all of ``mine`` where the window holds too few."""
-    whole = np.median(steep[mine], axis=0)
-    ref = np.broadcast_to(whole, steep.shape).copy()
+def _local_reference(steep: np.ndarray, mine: np.ndarray, of: np.ndarray, when: np.ndarray) -> np.ndarray:
+    """(n, 4): for the crops ``of`` (one eye's), the median edge steepness of ``mine`` (that eye's judged
+    crops) within REFERENCE_WINDOW_S of each; the median over all of ``mine`` where the window holds too
+    few. Rows outside ``of`` keep that whole-take median."""
+    ref = np.broadcast_to(np.median(steep[mine], axis=0), steep.shape).copy()
     idx = np.nonzero(mine)[0]
     order = idx[np.argsort(when[idx], kind="stable")]
     t = when[order]
     lo = np.searchsorted(t, when - REFERENCE_WINDOW_S, side="left")
     hi = np.searchsorted(t, when + REFERENCE_WINDOW_S, side="right")
-    for i in np.nonzero(hi - lo >= MIN_REFERENCE_CROPS)[0]:
+    for i in np.nonzero(of & (hi - lo >= MIN_REFERENCE_CROPS))[0]:
         ref[i] = np.median(steep[order[lo[i] : hi[i]]], axis=0)
     return ref
 
