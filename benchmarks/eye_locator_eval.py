@@ -8,7 +8,9 @@ IOD, in two sets of frames:
 
 * truth-valid: the eye in frame, open (truth openness > 0.5), outside any injected blink, blur or
   occlusion: what the locator should get right whatever labelling decides;
-* labelled valid: the frames ``ciskit label`` keeps, the ones a dataset is built from.
+* labelled valid: the frames ``ciskit label`` keeps, the ones a dataset is built from;
+* of those, the ones whose centre ingest got from a limbus fit (``iris_fitted`` not false): where the fit
+  failed the centre is the face model's own, and usually far off.
 
 Both are split by the face's view angle: the angle between the head's forward direction and the line from
 the eyes to the selfie camera. The simulator's face is a flat photo warped onto the 3D head by an affine
@@ -66,14 +68,16 @@ def take_errors(sim: Path, work: Path) -> list[dict]:
             crops_path = work / "ingest" / "crops" / truth_dir.name / f"{take['take_id']}.parquet"
             if not crops_path.is_file():
                 continue  # a failed take: ingest's errors table says why
-            crops = pq.read_table(crops_path, columns=["frame_index", "eye", "iris_x_px", "iris_y_px"])
+            crops = pq.read_table(
+                crops_path, columns=["frame_index", "eye", "iris_x_px", "iris_y_px", "iris_fitted"]
+            )
             at = {
-                (c["frame_index"], c["eye"]): (c["iris_x_px"], c["iris_y_px"])
+                (c["frame_index"], c["eye"]): (c["iris_x_px"], c["iris_y_px"], c["iris_fitted"])
                 for c in crops.to_pylist()
                 if c["iris_x_px"] is not None
             }
             truth = pq.read_table(truth_dir / take["truth_table"]).to_pylist()
-            errs, kept, offsets = [], [], []
+            errs, kept, fitted, offsets = [], [], [], []
             for t in truth:
                 clean = t["eye_in_frame"] and t["openness"] > OPEN_MIN
                 clean = clean and not (t["blink"] or t["motion_blur"] or t["occluded"])
@@ -87,12 +91,14 @@ def take_errors(sim: Path, work: Path) -> list[dict]:
                     r = t["iris_radius_px"]
                     offsets.append(((got[0] - t["iris_x_px"]) / r, (got[1] - t["iris_y_px"]) / r))
                 kept.append(bool(valid.get((truth_dir.name, take["take_id"], t["frame_index"], t["eye"]))))
+                fitted.append(got is not None and got[2] is not False)
             out.append(
                 {
                     "take": f"{sim.name}/{truth_dir.name}/{take['take_id']}",
                     "view_deg": view_angle_deg(record, take),
                     "err": np.asarray(errs, dtype=np.float64),
                     "labelled_valid": np.asarray(kept, dtype=bool),
+                    "labelled_valid_fitted": np.asarray(kept, dtype=bool) & np.asarray(fitted, dtype=bool),
                     "offset_radii": np.median(np.asarray(offsets).reshape(-1, 2), axis=0)
                     if offsets
                     else None,
@@ -117,7 +123,14 @@ def print_report(takes: list[dict], per_take: bool) -> None:
             off = t["offset_radii"]
             where = "" if off is None else f"  median offset ({off[0]:+.2f}, {off[1]:+.2f}) iris radii"
             print(f"  {t['take']:42s} view {t['view_deg']:4.1f} deg  {summary(t['err'])}{where}")
-    for name, pick in (("truth-valid frames", None), ("labelled valid frames", "labelled_valid")):
+    for name, pick in (
+        ("truth-valid frames", None),
+        ("labelled valid frames", "labelled_valid"),
+        (
+            "labelled valid frames whose iris centre is a limbus fit's (iris_fitted not false)",
+            "labelled_valid_fitted",
+        ),
+    ):
         print(f"\n{name}: eye-centre error / inter-ocular distance")
         allerr = []
         for lo, hi in zip(VIEW_BINS_DEG[:-1], VIEW_BINS_DEG[1:]):
