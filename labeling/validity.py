@@ -41,7 +41,8 @@ from labeling.schema import REASONS
 # 7: a spot far from its eye's usual place in the take is not the spot
 # 8: no blink partner (it flagged open eyes beside a lowered lid on held-out seeds)
 # 9: the reference sharpness is the eye's median within REFERENCE_WINDOW_S, not over the whole take
-SCORING_VERSION = 9
+# 10: that window counted in frames (the same at a constant rate, its ends exact)
+SCORING_VERSION = 10
 
 # Which thresholds feed each reason (names are protocols.loader.VALIDITY_KEYS); calibration fits these.
 REASON_THRESHOLDS: dict[str, tuple[str, ...]] = {
@@ -471,7 +472,7 @@ def with_take_measures(crops: pa.Table, thresholds: Thresholds) -> pa.Table:
         for e in np.unique(eye):
             mine = judged & (eye == e)
             if mine.sum() >= MIN_REFERENCE_CROPS:
-                ref = _local_reference(steep, mine, mine, when)
+                ref = _local_reference(steep, mine, frame, when)
                 # an eye narrower than it usually is in the take (a blink on its way, a lowered lid) shows
                 # fewer of its edges: it does not speak for the frame's sharpness
                 usual = (eye == e) & (open_ >= thresholds["blur_openness_rel_min"] * np.median(open_[mine]))
@@ -538,18 +539,30 @@ def _spot_area_rel(
     return out, moved
 
 
-def _local_reference(steep: np.ndarray, mine: np.ndarray, of: np.ndarray, when: np.ndarray) -> np.ndarray:
-    """(n, 4): for the crops ``of`` (one eye's), the median edge steepness of ``mine`` (that eye's judged
-    crops) within REFERENCE_WINDOW_S of each; the median over all of ``mine`` where the window holds too
-    few. Rows outside ``of`` keep that whole-take median."""
+def _local_reference(steep: np.ndarray, mine: np.ndarray, frame: np.ndarray, when: np.ndarray) -> np.ndarray:
+    """(n, 4): for each of ``mine`` (one eye's judged crops), the median edge steepness of ``mine``
+    within REFERENCE_WINDOW_S of it (in frames, at the take's frame rate from ``when``); the median over
+    all of ``mine`` where the window holds fewer than MIN_REFERENCE_CROPS, and for the other rows."""
     ref = np.broadcast_to(np.median(steep[mine], axis=0), steep.shape).copy()
-    idx = np.nonzero(mine)[0]
-    order = idx[np.argsort(when[idx], kind="stable")]
-    t = when[order]
-    lo = np.searchsorted(t, when - REFERENCE_WINDOW_S, side="left")
-    hi = np.searchsorted(t, when + REFERENCE_WINDOW_S, side="right")
-    for i in np.nonzero(of & (hi - lo >= MIN_REFERENCE_CROPS))[0]:
-        ref[i] = np.median(steep[order[lo[i] : hi[i]]], axis=0)
+    f = frame[mine]
+    order = np.argsort(f, kind="stable")
+    step = np.diff(f[order])
+    gaps = np.diff(when[mine][order])[step > 0] / step[step > 0]
+    frame_s = float(np.median(gaps)) if gaps.size else 0.0
+    if not frame_s > 0:
+        return ref
+    w = int(round(REFERENCE_WINDOW_S / frame_s + 1e-6))
+    f0 = int(f.min())
+    grid = np.full((int(f.max()) - f0 + 1 + 2 * w, 4), np.nan)  # one row per frame, NaN where not judged
+    grid[f - f0 + w] = steep[mine]
+    # each crop's window of 2w + 1 frames, sorted per direction with the NaNs last: the median is the
+    # middle of its finite values
+    near = np.sort(np.lib.stride_tricks.sliding_window_view(grid, 2 * w + 1, axis=0)[f - f0], axis=2)
+    count = np.isfinite(near[:, 0, :]).sum(axis=1)
+    lo = np.take_along_axis(near, np.repeat(((count - 1) // 2)[:, None, None], 4, axis=1), axis=2)[:, :, 0]
+    hi = np.take_along_axis(near, np.repeat((count // 2)[:, None, None], 4, axis=1), axis=2)[:, :, 0]
+    enough = count >= MIN_REFERENCE_CROPS
+    ref[np.nonzero(mine)[0][enough]] = ((lo + hi) / 2)[enough]
     return ref
 
 
