@@ -29,10 +29,6 @@ the bands are printed with the table:
   holds sclera and lid, and the lid polylines, placed with the same error, cut through the iris or miss
   the margin, so a spot the lid cuts reads as clear and slivers below the misplaced lid are not searched.
 * eye_out_of_frame: positive when the truth says the eye is out of frame.
-* iris_unfitted (the crop is centred on the face model's guess, ingest's limbus fit having failed):
-  positive where the crop's centre lies more than UNFITTED_POS_IOD of the inter-ocular distance from the
-  true iris (the issue's 2 %), negative within UNFITTED_NEG_IOD, on open, in-frame, unblurred eyes. Its
-  recall counts every centre that far off, so the fits that converged on the wrong circle are its misses.
 * phone_pose_unknown: positive for every crop of a take whose AprilTag lies partly outside the simulated
   rear-camera photo (the truth record's tag corners), negative otherwise.
 * the others (no_face, exposure) have no injected positives here: their false positives count.
@@ -77,9 +73,6 @@ OCC_POS, OCC_NEG = 0.35, 0.15
 MISSING_OCC, MISSING_NEG_OCC = 0.95, 0.5
 SPOT_MIN_FRAME_PX = 1.0
 LOCATOR_MAX_RADII = 0.5  # a crop centred further than this from the true iris is the eye locator's miss
-# iris_unfitted: positive where the crop's centre is further than the 2 % of the inter-ocular
-# distance from the true iris (open, in frame, not blurred), negative within half that
-UNFITTED_POS_IOD, UNFITTED_NEG_IOD = 0.02, 0.01
 # crops centred this close to the true iris: the table of these shows the validity measures where the eye
 # locator did its job (its lid polylines are as far off as its centre; both decide the spot reasons)
 LOCATOR_GOOD_RADII = 0.25
@@ -130,11 +123,8 @@ def truth_classes(
     missing = (occ >= MISSING_OCC) | (whole < SPOT_MIN_FRAME_PX)
     present = (occ < MISSING_NEG_OCC) & (whole >= 2 * SPOT_MIN_FRAME_PX)
     none = np.zeros(n, bool)
-    err_radii = t.get("locator_err_radii", np.zeros(n))
-    off_iod = err_radii * t["iris_radius_px"] / np.maximum(t["inter_ocular_px"], 1e-9)
-    centre_judged = is_open & ~t["motion_blur"]
     # a crop the locator cut off the eye does not show the truth's spot or iris: don't care for those
-    on_eye = err_radii <= LOCATOR_MAX_RADII
+    on_eye = t.get("locator_err_radii", np.zeros(n)) <= LOCATOR_MAX_RADII
     in_frame = in_frame & on_eye
     is_open = is_open & on_eye
     # inside an injected blur the spot is smeared into the iris and the truth's spot (its area, its hidden
@@ -150,10 +140,6 @@ def truth_classes(
         "spot_occluded": (spot_judged & (occ >= OCC_POS) & ~missing, spot_judged & (occ < OCC_NEG) & present),
         "spot_missing": (spot_judged & missing, spot_judged & present),
         "eye_out_of_frame": (~t["eye_in_frame"], t["eye_in_frame"]),
-        "iris_unfitted": (
-            centre_judged & (off_iod > UNFITTED_POS_IOD),
-            centre_judged & (off_iod < UNFITTED_NEG_IOD),
-        ),
         "phone_pose_unknown": (np.full(n, not tag_seen), np.full(n, tag_seen)),
     }
     for r in REASONS:

@@ -40,7 +40,6 @@ REASON_TEXT = {
     "underexposed": "under-exposed",
     "no_face": "no face found",
     "eye_out_of_frame": "eye out of frame",
-    "iris_unfitted": "iris not located (the limbus fit failed; the crop is centred on the face model's guess)",
     "phone_pose_unknown": "phone pose unknown (AprilTag photo unusable)",
 }
 LABEL_COLUMNS = [

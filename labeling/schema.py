@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import pyarrow as pa
 
-LABEL_SCHEMA_VERSION = 2  # 2: iris_unfitted
+LABEL_SCHEMA_VERSION = 1
 
 # Every reason a crop can be invalid. A crop may carry several; each has a score in [0, 1] where higher
 # means "more clearly this problem", and the reason is set when the score crosses its threshold.
@@ -21,7 +21,6 @@ REASONS = (
     "underexposed",
     "no_face",
     "eye_out_of_frame",
-    "iris_unfitted",  # the iris centre is the face model's guess: the limbus fit failed (capture.eyes)
     "phone_pose_unknown",
 )
 

@@ -42,8 +42,7 @@ from labeling.schema import REASONS
 # 8: no blink partner (it flagged open eyes beside a lowered lid on held-out seeds)
 # 9: the reference sharpness is the eye's median within REFERENCE_WINDOW_S, not over the whole take
 # 10: that window counted in frames (the same at a constant rate, its ends exact)
-# 11: iris_unfitted, from ingest's iris_fitted
-SCORING_VERSION = 11
+SCORING_VERSION = 10
 
 # Which thresholds feed each reason (names are protocols.loader.VALIDITY_KEYS); calibration fits these.
 REASON_THRESHOLDS: dict[str, tuple[str, ...]] = {
@@ -55,7 +54,6 @@ REASON_THRESHOLDS: dict[str, tuple[str, ...]] = {
     "underexposed": ("exposure_under_max",),
     "no_face": ("face_score_min",),
     "eye_out_of_frame": (),
-    "iris_unfitted": (),
     "phone_pose_unknown": (),
 }
 
@@ -65,12 +63,10 @@ MASKS: dict[str, tuple[str, ...]] = {
     "eye_out_of_frame": tuple(
         r for r in REASONS if r not in ("no_face", "eye_out_of_frame", "phone_pose_unknown")
     ),
-    # A closed eye shows no cornea: its spot is hidden and its sharpness is the moving lid's, not the eye's;
-    # nor has it a limbus to fit.
-    "eye_closed": ("spot_missing", "spot_occluded", "motion_blur", "iris_unfitted"),
-    # A blur smears the spot into the iris: its contrast (spot_missing) and outline (spot_occluded) go too,
-    # and the limbus edge the fit needs.
-    "motion_blur": ("spot_missing", "spot_occluded", "iris_unfitted"),
+    # A closed eye shows no cornea: its spot is hidden and its sharpness is the moving lid's, not the eye's.
+    "eye_closed": ("spot_missing", "spot_occluded", "motion_blur"),
+    # A blur smears the spot into the iris: its contrast (spot_missing) and outline (spot_occluded) go too.
+    "motion_blur": ("spot_missing", "spot_occluded"),
 }
 
 # Inputs of with_take_measures (CROP_SCHEMA names).
@@ -125,7 +121,6 @@ MEASUREMENT_COLUMNS = (
     "face_found",
     "face_score",
     "eye_in_frame",
-    "iris_fitted",
     "openness",
     "sharpness",
     "motion_blur",
@@ -288,14 +283,6 @@ def score_crops(
     in_frame = col["eye_in_frame"] == 1
     s["eye_out_of_frame"] = np.where(in_frame, 0.0, 1.0)
     f["eye_out_of_frame"] = ~in_frame
-
-    # Ingest says whether the limbus fit placed the iris centre (iris_fitted); where it was tried and failed,
-    # the crop is centred on the face model's guess, which on simulated takes lies within 2 % of the
-    # inter-ocular distance of the true centre in 3 % of eye-frames (median 9 % off: docs/ingest.md). Null
-    # (no eye, an iris too small to fit, a work dir from before the column) is not evidence either way.
-    unfitted = col["iris_fitted"] == 0
-    s["iris_unfitted"] = np.where(unfitted, 1.0, 0.0)
-    f["iris_unfitted"] = unfitted
 
     s["eye_closed"] = _min_score(col["openness"], t["openness_min"])
     f["eye_closed"] = col["openness"] < t["openness_min"]

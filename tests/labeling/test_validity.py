@@ -34,14 +34,6 @@ CASES = [
     ({"face_score": 0.2}, ["no_face"]),
     ({"eye_in_frame": False, "spot_present": None, "sharpness": None}, ["eye_out_of_frame"]),
     ({"sharpness": 0.1, "exposure_over": 0.5}, ["motion_blur", "overexposed"]),
-    # the crop is centred on the face model's guess: the limbus fit was tried and failed
-    ({"iris_fitted": False}, ["iris_unfitted"]),
-    ({"iris_fitted": True}, []),
-    ({"iris_fitted": None}, []),  # no fit tried (an iris too small) is no evidence
-    # a closed or blurred eye has no limbus edge to fit: the failed fit follows from it
-    ({"iris_fitted": False, "openness": 0.1}, ["eye_closed"]),
-    ({"iris_fitted": False, "motion_blur": 0.97}, ["motion_blur"]),
-    ({"iris_fitted": False, "spot_area_px": 2.0}, ["spot_missing", "iris_unfitted"]),
 ]
 
 
