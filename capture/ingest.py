@@ -48,19 +48,44 @@ FINGERPRINT_KEY = b"ciskit.source_fingerprint"
 POOL_DECODE_THREADS = 1
 
 
-def ingest_pool(takes: int, workers: int | None = None, cores: int | None = None) -> tuple[int, int]:
+# Memory one ingesting worker may need: a 15 s 4K/60 HEVC Main10 take peaked at 773 MB RSS
+# (benchmarks/ingest_bench.py), the model and libraries included; the rest is headroom.
+WORKER_MEMORY_BYTES = 1 << 30
+
+
+def ingest_pool(
+    takes: int,
+    workers: int | None = None,
+    cores: int | None = None,
+    memory_bytes: int | None = None,
+) -> tuple[int, int]:
     """(worker processes, decoder threads per take) for ingesting ``takes`` takes on ``cores`` cores.
 
-    By default a worker per core, each decoding on POOL_DECODE_THREADS thread(s); where fewer takes than
-    cores run (a single take, the end of a session), FFmpeg's own threads (0) use the idle cores instead.
-    ``workers`` given (0: in this process) is kept, and its decoders get one thread only if it fills the
-    cores.
+    By default a worker per core, as many as ``memory_bytes`` (default: the memory available now) holds
+    at WORKER_MEMORY_BYTES each, each decoding on POOL_DECODE_THREADS thread(s); where fewer takes than
+    cores run (a single take, the end of a session, a pool cut short by memory), FFmpeg's own threads (0)
+    use the idle cores instead. ``workers`` given (0: in this process) is kept, and its decoders get one
+    thread only if it fills the cores.
     """
     cores = max(1, cores if cores is not None else os.cpu_count() or 1)
     if workers is None:
-        workers = max(1, min(cores, takes))
+        memory = available_memory_bytes() if memory_bytes is None else memory_bytes
+        by_memory = cores if memory is None else max(1, memory // WORKER_MEMORY_BYTES)
+        workers = max(1, min(cores, takes, by_memory))
     fills = workers >= cores and takes >= cores
     return workers, POOL_DECODE_THREADS if fills else 0
+
+
+def available_memory_bytes() -> int | None:
+    """Memory the system can give new processes now (Linux MemAvailable), or None where unknown."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
 
 
 @dataclass(frozen=True)

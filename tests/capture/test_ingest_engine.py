@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 
 from capture import ingest_pool, plan_ingest, read_crops, read_takes
+from capture.ingest import WORKER_MEMORY_BYTES, available_memory_bytes
 from ciskit.engine import EngineError, TaskResult, run_tasks
 from tests.capture.ingest_media import (
     DEMO_TAKES,
@@ -168,4 +169,12 @@ def test_one_decoder_thread_per_worker_gives_the_same_rows(
 def test_ingest_pool_size_and_decoder_threads(
     takes: int, workers: int | None, cores: int, expected: tuple[int, int]
 ) -> None:
-    assert ingest_pool(takes, workers, cores) == expected
+    assert ingest_pool(takes, workers, cores, memory_bytes=64 << 30) == expected
+
+
+def test_ingest_pool_fits_the_memory() -> None:
+    # 16 cores but memory for 5 workers: 5 of them, and their decoders use the idle cores
+    assert ingest_pool(100, None, 16, memory_bytes=5 * WORKER_MEMORY_BYTES + 1) == (5, 0)
+    assert ingest_pool(100, None, 16, memory_bytes=1) == (1, 0)  # always at least one
+    assert ingest_pool(100, 16, 16, memory_bytes=1) == (16, 1)  # a pool the user asked for is kept
+    assert available_memory_bytes() is None or available_memory_bytes() > 0
