@@ -177,16 +177,23 @@ def _run_pool(
 ) -> None:
     ctx = multiprocessing.get_context("spawn")
     queue = list(range(len(todo)))[::-1]  # pop() takes the next task in order
+    # Tasks that were in flight when a worker died: each is rerun alone, so the one that kills its worker
+    # is the only one blamed for it; rerun beside the others, a task in flight with it would use up its
+    # retries on someone else's deaths (16 workers: 15 takes failed for one crashing video). The price is
+    # a few takes' time on one worker after each death.
+    suspects: list[int] = []
     attempts = [0] * len(todo)
     started: dict[int, float] = {}
-    while queue:
-        pool = ProcessPoolExecutor(max_workers=n_workers, mp_context=ctx)
+    while queue or suspects:
+        alone = bool(suspects)
+        batch, width = (suspects, 1) if alone else (queue, n_workers)
+        pool = ProcessPoolExecutor(max_workers=width, mp_context=ctx)
         inflight: dict[Future[Any], int] = {}
         broken = False
         try:
-            while queue or inflight:
-                while queue and len(inflight) < n_workers:
-                    i = queue.pop()
+            while batch or inflight:
+                while batch and len(inflight) < width:
+                    i = batch.pop()
                     attempts[i] += 1
                     started[i] = time.perf_counter()
                     inflight[pool.submit(_call, fn, todo[i])] = i
@@ -209,9 +216,9 @@ def _run_pool(
         finally:
             pool.shutdown(wait=not broken, cancel_futures=True)
         if broken:
-            # The pool died with these tasks in flight: one of them probably killed it. Retry each, and
-            # give up on a task once it was in flight for more than max_retries deaths.
-            for i in sorted(inflight.values(), reverse=True):
+            # The pool died with these tasks in flight: one of them probably killed it. Each is rerun
+            # alone; a task gives up once it was in flight for more than max_retries deaths.
+            for i in sorted(inflight.values()):
                 if attempts[i] > max_retries:
                     report(
                         TaskResult(
@@ -223,9 +230,13 @@ def _run_pool(
                             attempts[i],
                         )
                     )
-                else:
-                    queue.append(i)
-            log.warning("a worker process died; restarting the pool (%d tasks left)", len(queue))
+                elif i not in suspects:
+                    suspects.insert(0, i)  # pop() takes them in order
+            log.warning(
+                "a worker process died; rerunning %d task(s) alone, then %d more",
+                len(suspects),
+                len(queue),
+            )
 
 
 class _Progress:

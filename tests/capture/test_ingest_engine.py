@@ -178,3 +178,19 @@ def test_ingest_pool_fits_the_memory() -> None:
     assert ingest_pool(100, None, 16, memory_bytes=1) == (1, 0)  # always at least one
     assert ingest_pool(100, 16, 16, memory_bytes=1) == (16, 1)  # a pool the user asked for is kept
     assert available_memory_bytes() is None or available_memory_bytes() > 0
+
+
+def _dies_on_five(x: int) -> int:
+    if x == 5:
+        os._exit(7)
+    time.sleep(0.2)  # long enough that the others are in flight when 5 kills its worker
+    return x
+
+
+def test_a_dying_task_is_the_only_one_blamed() -> None:
+    """Four workers, so three other tasks are in flight each time task 5 kills its worker: they are rerun
+    alone and succeed; only 5 uses up its retries (before, its partners shared its deaths and failed)."""
+    results = run_tasks(_dies_on_five, list(range(10)), workers=4, max_retries=1)
+    assert {r.index for r in results if not r.ok} == {5}
+    assert results[5].attempts == 2 and "worker process died" in (results[5].error or "")
+    assert {r.index: r.value for r in results if r.ok} == {i: i for i in range(10) if i != 5}
