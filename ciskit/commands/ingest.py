@@ -23,8 +23,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--workers",
         type=int,
         default=None,
-        help="parallel takes (default: one per core, each decoding on one thread while the takes fill the "
-        "cores; 0: in-process)",
+        help="parallel takes (default: one per core and GiB of free memory, each decoding on one thread while "
+        "the takes fill the cores; with --engine ray: every slot of the cluster; 0: in-process)",
     )
     p.add_argument(
         "--decode-threads",
@@ -101,7 +101,10 @@ def _ingest(args: argparse.Namespace) -> int:
     proto = load_protocol(args.protocol) if args.protocol else None
     plan = plan_ingest(args.sessions, args.out, protocol=proto, strict=args.strict, options=opts)
     write_session_errors(plan, args.out)
-    workers, threads = ingest_pool(len(plan.jobs), args.workers)
+    if args.engine == "local":
+        workers, threads = ingest_pool(len(plan.jobs), args.workers)
+    else:  # the cluster's slots, not this machine's cores, decide (docs/scale-out.md)
+        workers, threads = args.workers, 0
     if args.decode_threads is not None:
         threads = args.decode_threads
     jobs = [replace(j, options=replace(j.options, decode_threads=threads)) for j in plan.jobs]
