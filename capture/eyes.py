@@ -96,7 +96,9 @@ class EyeState:
     # held keeps the tracked centre); False: the fit failed and the centre is the face model's own, which
     # at a face seen from 30 degrees or more is often half a radius off; None: no fit was tried (an iris
     # under REFINE_MIN_RADIUS_PX). On simulated takes, 4K and 1080p, 3 % of the eye-frames left False lie
-    # within 2 % of the inter-ocular distance of the true centre, against 66-80 % of the fitted ones.
+    # within 2 % of the inter-ocular distance of the true centre, against 66-80 % of the fitted ones; but
+    # a pale iris's weak limbus fails the fit even head-on, where MediaPipe's centre is about as good (26 %
+    # of make demo's pale-iris subject's unfitted frames within 2 %, 49 % of its fitted ones).
     fitted: bool | None = None
 
     def moved(self, dx: float, dy: float, score: float) -> EyeState:
