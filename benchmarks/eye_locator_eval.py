@@ -40,21 +40,12 @@ for path in (REPO, REPO / "benchmarks"):
 
 from validity_eval import add_session_args, simulate_and_label  # noqa: E402
 
+from capture.simulate import view_angle_deg  # noqa: E402
 from labeling import read_labels  # noqa: E402
 
 TARGET_IOD = 0.02
 VIEW_BINS_DEG = (0.0, 15.0, 30.0, 45.0, 90.0)
 OPEN_MIN = 0.5
-
-
-def view_angle_deg(record: dict, take: dict) -> float:
-    """Angle between the head's forward direction and the line from the eye midpoint to the selfie camera."""
-    head_R = np.asarray(take["head_R_world"], dtype=np.float64)
-    forward = head_R @ np.array([0.0, 0.0, -1.0])  # the head frame's z points out of the back of the head
-    eyes = np.mean([take["eye_positions_world_m"][s] for s in ("left", "right")], axis=0)
-    to_camera = np.asarray(take["front_camera"]["C_world_m"], dtype=np.float64) - eyes
-    cos = float(forward @ to_camera / np.linalg.norm(to_camera))
-    return float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
 
 
 def take_errors(sim: Path, work: Path) -> list[dict]:
@@ -95,7 +86,7 @@ def take_errors(sim: Path, work: Path) -> list[dict]:
             out.append(
                 {
                     "take": f"{sim.name}/{truth_dir.name}/{take['take_id']}",
-                    "view_deg": view_angle_deg(record, take),
+                    "view_deg": view_angle_deg(take),
                     "err": np.asarray(errs, dtype=np.float64),
                     "labelled_valid": np.asarray(kept, dtype=bool),
                     "labelled_valid_fitted": np.asarray(kept, dtype=bool) & np.asarray(fitted, dtype=bool),

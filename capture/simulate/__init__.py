@@ -92,7 +92,7 @@ from capture.simulate.rig import (  # noqa: E402
     simulate_study,
 )
 from capture.simulate.tagphoto import REAR_CAMERA, PinholeCamera, RenderError, render_tag_photo  # noqa: E402
-from capture.simulate.take import TRUTH_SCHEMA, TakeJob, front_camera, simulate_take  # noqa: E402
+from capture.simulate.take import TRUTH_SCHEMA, TakeJob, front_camera, simulate_take, view_angle_deg  # noqa: E402
 from capture.simulate.video import PlanarFrame, VideoSpec, VideoSpecError, VideoWriter  # noqa: E402
 
 __all__ += [
@@ -123,5 +123,6 @@ __all__ += [
     "render_tag_photo",
     "simulate_study",
     "simulate_take",
+    "view_angle_deg",
     "write_calibration",
 ]

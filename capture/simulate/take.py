@@ -503,6 +503,16 @@ def _vec(a: np.ndarray) -> list[float]:
     return [float(v) for v in np.asarray(a).reshape(-1)]
 
 
+def view_angle_deg(take_record: dict[str, Any]) -> float:
+    """How obliquely the selfie camera sees the face in a take of truth.json (:func:`_truth_record`): the
+    angle between the head's forward direction and the line from the eye midpoint to the front camera."""
+    forward = np.asarray(take_record["head_R_world"], dtype=np.float64) @ np.array([0.0, 0.0, -1.0])
+    eyes = np.mean([take_record["eye_positions_world_m"][s] for s in EYES], axis=0)
+    to_camera = np.asarray(take_record["front_camera"]["C_world_m"], dtype=np.float64) - eyes
+    cos = float(forward @ to_camera / np.linalg.norm(to_camera))
+    return float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
+
+
 def _truth_record(
     job: TakeJob, geo: TakeGeometry, times: np.ndarray, events: list[InjectedEvent], n_states: int, photo: Any
 ) -> dict[str, Any]:

@@ -16,6 +16,7 @@ import pytest
 import yaml
 
 from capture import ingest_take, plan_ingest, read_crops, read_takes, rotation_angle_deg
+from capture.simulate import view_angle_deg
 from ciskit.cli import main
 from protocols import load_protocol
 from tests.capture.ingest_media import small_protocol_yaml
@@ -81,18 +82,9 @@ def sim(tmp_path_factory: pytest.TempPathFactory) -> dict:
         ours = read_crops(work, f"{session.name}/{take['take_id']}").drop(["crop_jpeg"]).to_pandas()
         gt = pq.read_table(out / "truth" / session.name / take["truth_table"]).to_pandas()
         merged = ours.merge(gt, on=["frame_index", "eye"], suffixes=("", "_truth"))
-        merged["view_deg"] = _view_angle_deg(take)
+        merged["view_deg"] = view_angle_deg(take)
         frames.append(merged)
     return {"truth": truth, "frames": pd.concat(frames, ignore_index=True), "work": work}
-
-
-def _view_angle_deg(take: dict) -> float:
-    """Angle between the face's forward direction and the direction to the selfie camera (truth)."""
-    eyes = np.mean([take["eye_positions_world_m"][e] for e in ("left", "right")], axis=0)
-    to_camera = np.asarray(take["front_camera"]["C_world_m"]) - eyes
-    forward = np.asarray(take["head_R_world"]) @ np.array([0.0, 0.0, -1.0])
-    cos = to_camera @ forward / np.linalg.norm(to_camera)
-    return float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
 
 
 def _valid(df: pd.DataFrame) -> pd.DataFrame:
