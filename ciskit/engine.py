@@ -185,8 +185,7 @@ def _run_pool(
     attempts = [0] * len(todo)
     started: dict[int, float] = {}
     while queue or suspects:
-        alone = bool(suspects)
-        batch, width = (suspects, 1) if alone else (queue, n_workers)
+        batch, width = (suspects, 1) if suspects else (queue, n_workers)
         pool = ProcessPoolExecutor(max_workers=width, mp_context=ctx)
         inflight: dict[Future[Any], int] = {}
         broken = False
@@ -218,7 +217,7 @@ def _run_pool(
         if broken:
             # The pool died with these tasks in flight: one of them probably killed it. Each is rerun
             # alone; a task gives up once it was in flight for more than max_retries deaths.
-            for i in sorted(inflight.values()):
+            for i in sorted(inflight.values(), reverse=True):  # pop() then takes them in order
                 if attempts[i] > max_retries:
                     report(
                         TaskResult(
@@ -230,8 +229,8 @@ def _run_pool(
                             attempts[i],
                         )
                     )
-                elif i not in suspects:
-                    suspects.insert(0, i)  # pop() takes them in order
+                else:
+                    suspects.append(i)
             log.warning(
                 "a worker process died; rerunning %d task(s) alone, then %d more",
                 len(suspects),
