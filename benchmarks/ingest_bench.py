@@ -14,8 +14,8 @@ against the mean of the ffmpeg runs just before and just after it, and the media
 ``--pool K`` (default: the cores), the same for K copies of the take ingested at once, each in its own
 process with ``--pool-threads`` decoder threads (default: ``capture.ingest.POOL_DECODE_THREADS``), as
 ``ciskit ingest`` runs a study: all their frames over the time from the first frame loop's start to the
-last one's end. Run it niced
-on a quiet machine; it needs a system ffmpeg (``apt-get install ffmpeg``) and says so if missing.
+last one's end. Run it niced on a quiet machine; it needs a system ffmpeg (``apt-get install ffmpeg``)
+and says so if missing.
 
     nice python benchmarks/ingest_bench.py --out bench-output/ingest [--duration-s 3] [--crf 18] [--repeats 2]
 """
@@ -31,11 +31,16 @@ import statistics
 import subprocess
 import sys
 import time
+from collections.abc import Callable, Iterator
+from functools import partial
 from pathlib import Path
+from typing import TypeVar
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 from capture.ingest import POOL_DECODE_THREADS  # noqa: E402
+
+T = TypeVar("T")
 
 # Runs in a fresh interpreter so its peak RSS is the take's alone (imports included, ~65 MB of it).
 CHILD = r"""
@@ -144,6 +149,20 @@ def ffmpeg_fps(video: Path, frames: int) -> tuple[float, float]:
     return frames / float(m.group(3)), 1000 * (float(m.group(1)) + float(m.group(2))) / frames
 
 
+def between_ffmpeg_runs(
+    video: Path, frames: int, repeats: int, run: Callable[[], T]
+) -> Iterator[tuple[T, float, float]]:
+    """``run()`` ``repeats`` times, each between two ffmpeg runs: (its result, the mean of those two runs'
+    fps and CPU ms per frame). On a shared machine the load drifts within seconds, and a run compared with
+    a reference taken earlier or later moves the ratio by +-30 %."""
+    before = ffmpeg_fps(video, frames)
+    for _ in range(repeats):
+        result = run()
+        after = ffmpeg_fps(video, frames)
+        yield result, (before[0] + after[0]) / 2, (before[1] + after[1]) / 2
+        before = after
+
+
 def ingest_once(session: Path, work: Path, every_n: int, threads: int = 0) -> dict:
     (out,) = ingest_concurrently(session, [work], every_n, threads)
     return out
@@ -183,7 +202,6 @@ def ingest_concurrently(session: Path, works: list[Path], every_n: int, threads:
 
 
 def probe(video: Path) -> tuple[int, float, str]:
-    sys.path.insert(0, str(REPO))
     from capture.probe import probe_video
 
     p = probe_video(video)
@@ -242,15 +260,11 @@ def main() -> int:
         frames, mbps, desc = probe(video)
         print(f"\n{codec}: {video.name}: {desc}, {frames} frames, {mbps:.0f} Mbit/s")
         ff, loop, take, rss, rss60, ff_cpu, in_cpu, ratios = [], [], [], [], [], [], [], []
-        # every ingest run sits between two ffmpeg runs and is compared with their mean: on a shared
-        # machine the load drifts within seconds, and a run compared with a reference taken earlier or
-        # later moves the ratio by +-30 %
-        before = ffmpeg_fps(video, frames)
-        for i in range(args.repeats):
-            r = ingest_once(session, args.out / f"work-{codec.replace('@', '-')}", args.every_n)
-            after = ffmpeg_fps(video, frames)
-            f, f_cpu = (before[0] + after[0]) / 2, (before[1] + after[1]) / 2
-            before = after
+        work = args.out / f"work-{codec.replace('@', '-')}"
+        runs = between_ffmpeg_runs(
+            video, frames, args.repeats, partial(ingest_once, session, work, args.every_n)
+        )
+        for i, (r, f, f_cpu) in enumerate(runs):
             ff.append(f)
             ff_cpu.append(f_cpu)
             in_cpu.append(1000 * r["loop_cpu_s"] / r["frames"])
@@ -302,13 +316,14 @@ def pooled(args: argparse.Namespace, codec: str, session: Path, video: Path, fra
         f"\n{label}: {args.pool} ingests of the take at once, {args.pool_threads or 'AUTO'} decoder thread(s) each"
     )
     works = [args.out / f"work-pool-{codec.replace('@', '-')}-{i}" for i in range(args.pool)]
-    before = ffmpeg_fps(video, frames)
     agg, ratios, ff, cpu, ff_cpu, rss = [], [], [], [], [], []
-    for i in range(args.repeats):
-        outs = ingest_concurrently(session, works, args.every_n, args.pool_threads)
-        after = ffmpeg_fps(video, frames)
-        f, f_cpu = (before[0] + after[0]) / 2, (before[1] + after[1]) / 2
-        before = after
+    runs = between_ffmpeg_runs(
+        video,
+        frames,
+        args.repeats,
+        partial(ingest_concurrently, session, works, args.every_n, args.pool_threads),
+    )
+    for i, (outs, f, f_cpu) in enumerate(runs):
         span = max(o["loop_end_epoch"] for o in outs) - min(o["loop_start_epoch"] for o in outs)
         agg.append(sum(o["frames"] for o in outs) / span)
         ff.append(f)
