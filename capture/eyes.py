@@ -713,13 +713,13 @@ class EyeFinder:
             )
         for name, eye in found.eyes.items():
             fit = fit_limbus(frame, eye, prior_radius_px=prior or None)
-            if fit is None and eye.radius_px >= REFINE_MIN_RADIUS_PX:
-                eye = replace(eye, fitted=False)
             if fit is not None:
                 self.stats.refined += 1
                 x, y, r_h = fit
                 r = max(r_h, eye.vertical_radius_px or 0.0)
                 eye = replace(eye, x_px=x, y_px=y, radius_px=r, refined=True, fitted=True)
+            elif eye.radius_px >= REFINE_MIN_RADIUS_PX:  # tried and failed (a smaller iris is not tried)
+                eye = replace(eye, fitted=False)
             hist = self.radii[name]
             hist.append(eye.radius_px)
             del hist[:-RADIUS_MEDIAN_OF]
