@@ -516,13 +516,13 @@ def _spot_area_rel(
 
     # in frame pixels: the crop's scale follows the locator's iris radius, which wavers from frame to
     # frame, while the spot on the cornea does not
-    frame_px = (CROP_IRIS_RADII * _column(crops, "iris_radius_px", n) / _column(crops, "crop_px", n)) ** 2
+    crop_px = _column(crops, "crop_px", n)
+    frame_px = (CROP_IRIS_RADII * _column(crops, "iris_radius_px", n) / crop_px) ** 2
     area = _column(crops, "spot_area_px", n) * frame_px
     present = (_column(crops, "spot_present", n) == 1) & np.isfinite(area) & (area > 0)
     # a blur smears the spot out: not its size
     judged = present & can_judge & ~(sharpness_rel < thresholds["sharpness_rel_min"])
     # where the spot lies, in limbus radii from the crop's centre
-    crop_px = _column(crops, "crop_px", n)
     radius = crop_px / CROP_IRIS_RADII
     dx = (_column(crops, "spot_cx_px", n) - (crop_px - 1) / 2) / radius
     dy = (_column(crops, "spot_cy_px", n) - (crop_px - 1) / 2) / radius
