@@ -90,8 +90,15 @@ def _xyz(cols: dict[str, np.ndarray], prefix: str) -> np.ndarray:
     )
 
 
-def _pose_vectors(yaw: np.ndarray, pitch: np.ndarray) -> np.ndarray:
-    return np.stack([head_forward(float(y), float(p)) for y, p in zip(yaw, pitch)]) * ARROW_M
+def _pose_vectors(
+    yaw: np.ndarray, pitch: np.ndarray, proto: Protocol | None = None, at_xyz: np.ndarray | None = None
+) -> np.ndarray:
+    """Head-forward arrows; with ``proto`` and ``at_xyz`` (n, 3) in the world, turned by the protocol's
+    zero-pose facing at each arrow's floor point (labels carry yaw relative to it)."""
+    facing = np.zeros(len(yaw))
+    if proto is not None and at_xyz is not None:
+        facing = np.array([proto.facing_yaw_deg(float(x), float(z)) for x, z in at_xyz[:, [0, 2]]])
+    return np.stack([head_forward(float(f + y), float(p)) for f, y, p in zip(facing, yaw, pitch)]) * ARROW_M
 
 
 def record_run(
@@ -154,7 +161,8 @@ def record_run(
                 static=True,
             )
             pos_err = np.linalg.norm(pred - truth, axis=1)
-            # Pose error: the angle between the true and the estimated facing directions.
+            # Pose error: the angle between the true and the estimated head directions, both relative to
+            # the zero pose (labels and estimates are).
             f_true = _pose_vectors(est["truth_yaw_deg"], est["truth_pitch_deg"]) / ARROW_M
             f_pred = _pose_vectors(est[f"pred_{m}_yaw_deg"], est[f"pred_{m}_pitch_deg"]) / ARROW_M
             pose_err = np.degrees(np.arccos(np.clip(np.sum(f_true * f_pred, axis=1), -1.0, 1.0)))
@@ -172,7 +180,12 @@ def record_run(
                 rr.Points3D(truth[i : i + 1], radii=0.05, colors=[TRUTH_COLOUR], labels=[tid]),
                 rr.Arrows3D(
                     origins=truth[i : i + 1],
-                    vectors=_pose_vectors(est["truth_yaw_deg"][i : i + 1], est["truth_pitch_deg"][i : i + 1]),
+                    vectors=_pose_vectors(
+                        est["truth_yaw_deg"][i : i + 1],
+                        est["truth_pitch_deg"][i : i + 1],
+                        proto,
+                        truth[i : i + 1],
+                    ),
                     colors=[TRUTH_COLOUR],
                 ),
             )
@@ -192,7 +205,10 @@ def record_run(
                     rr.Arrows3D(
                         origins=pred,
                         vectors=_pose_vectors(
-                            est[f"pred_{m}_yaw_deg"][i : i + 1], est[f"pred_{m}_pitch_deg"][i : i + 1]
+                            est[f"pred_{m}_yaw_deg"][i : i + 1],
+                            est[f"pred_{m}_pitch_deg"][i : i + 1],
+                            proto,
+                            pred,
                         ),
                         colors=[colours[m]],
                     ),

@@ -12,6 +12,7 @@ import yaml
 
 from protocols.schema import (
     POSITION_CENTRE,
+    ZERO_FACES,
     AprilTagSpec,
     FieldSpec,
     GridSpec,
@@ -179,8 +180,14 @@ def parse_protocol(raw: Any, *, source: str = "<memory>", sha256: str = "") -> P
                 raise r.fail(f"poses.{label}[{i}]", f"expected an angle within +-90 degrees, found {v}")
         if len(set(values)) != len(values):
             raise r.fail(f"poses.{label}", f"duplicate angles in {list(values)}")
+    zero_faces = str(poses_raw.get("zero_faces", "wall"))
+    if zero_faces not in ZERO_FACES:
+        raise r.fail("poses.zero_faces", f"expected one of {list(ZERO_FACES)}, found {zero_faces!r}")
     poses = PoseSpec(
-        yaw_deg=yaws, pitch_deg=pitches, roll_deg=r.number(poses_raw, "roll_deg", "poses", default=0.0)
+        yaw_deg=yaws,
+        pitch_deg=pitches,
+        roll_deg=r.number(poses_raw, "roll_deg", "poses", default=0.0),
+        zero_faces=zero_faces,
     )
 
     pos_raw = r.mapping(r.get(doc, "positions", ""), "positions")

@@ -8,9 +8,12 @@ Conventions (written down once, used everywhere):
   ``z`` from the wall into the room (right-handed). L lies in the plane ``z = 0`` with normal ``+z``.
 * Floor grid: ``rows x cols`` square regions. Row 1 is nearest the wall (the paper's distance index ``i``),
   column 1 is at the smallest ``x``. Regions are 1-based as in the paper: ``R(4, 4)``.
-* Head pose: ``R_head = R_y(yaw) @ R_x(pitch) @ R_z(roll)``. At zero pose the subject faces the wall
-  (looks along ``-z``). Positive yaw turns the face to the subject's left (towards ``-x``), positive pitch
-  looks up.
+* Head pose: ``R_head = R_y(facing) @ R_y(yaw) @ R_x(pitch) @ R_z(roll)``. ``facing`` is where the zero
+  pose looks, set by the protocol's ``poses.zero_faces``: ``wall`` looks along ``-z`` (facing 0), and
+  ``highlight`` turns the body about the vertical to face the bright rectangle's centre (facing
+  ``atan2(x, z)`` at floor position ``(x, z)``; see :meth:`Protocol.facing_yaw_deg`). Pitch stays
+  level with the floor either way. Positive yaw turns the face to the subject's left (towards ``-x``),
+  positive pitch looks up. Labels carry yaw and pitch as planned, relative to the zero pose.
 """
 
 from __future__ import annotations
@@ -103,11 +106,15 @@ class GridSpec:
         return [(r, c) for r in range(1, self.rows + 1) for c in range(1, self.cols + 1)]
 
 
+ZERO_FACES = ("highlight", "wall")  # what a subject at zero head pose faces (poses.zero_faces)
+
+
 @dataclass(frozen=True)
 class PoseSpec:
     yaw_deg: tuple[float, ...]
     pitch_deg: tuple[float, ...]
     roll_deg: float = 0.0
+    zero_faces: str = "wall"
 
     def all_poses(self) -> list[tuple[float, float]]:
         """Every (yaw, pitch) pair, yaw-major."""
@@ -185,6 +192,14 @@ class Protocol:
         if name not in self.fields:
             raise KeyError(f"protocol {self.ref} has no field {name!r}; fields are {sorted(self.fields)}")
         return self.fields[name]
+
+    def facing_yaw_deg(self, x_m: float, z_m: float) -> float:
+        """Yaw of the zero head pose at floor position (x, z), about world y: 0 where the zero pose faces
+        the wall, else the turn that faces the highlight's centre (x = 0 on the wall)."""
+        if self.poses.zero_faces == "wall":
+            return 0.0
+        # forward R_y(b) (0, 0, -1) = (-sin b, 0, -cos b) points from (x, z) to (0, 0)
+        return math.degrees(math.atan2(x_m, z_m))
 
 
 def pose_orientation_angle_deg(yaw_deg: float, pitch_deg: float) -> float:

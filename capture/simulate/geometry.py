@@ -45,7 +45,11 @@ class GeometryError(ValueError):
 
 @dataclass(frozen=True)
 class SubjectPose:
-    """One take's subject: floor position (x, z), body height, head pose in degrees."""
+    """One take's subject: floor position (x, z), body height, head pose in degrees.
+
+    ``facing_yaw_deg`` is where the body faces (``Protocol.facing_yaw_deg``: 0 faces the wall); the head
+    pose turns the head from there, about the neck, which turns with the body.
+    """
 
     position_x_m: float
     position_z_m: float
@@ -53,6 +57,11 @@ class SubjectPose:
     yaw_deg: float
     pitch_deg: float
     roll_deg: float = 0.0
+    facing_yaw_deg: float = 0.0
+
+    def head_R_world(self) -> np.ndarray:
+        """World-from-head rotation (3, 3): R_y(facing) @ R_y(yaw) @ R_x(pitch) @ R_z(roll)."""
+        return _rot_y(self.facing_yaw_deg) @ head_rotation(self.yaw_deg, self.pitch_deg, self.roll_deg)
 
     def __post_init__(self) -> None:
         if not 0.5 < self.height_m < 2.6:
@@ -87,13 +96,14 @@ def eye_midpoint_zero_pose_m(pose: SubjectPose) -> np.ndarray:
 
 
 def neck_pivot_world_m(pose: SubjectPose) -> np.ndarray:
-    """The point the head turns about (3,); fixed in the world for a take."""
-    return eye_midpoint_zero_pose_m(pose) + np.array([0.0, -NECK_BELOW_EYES_M, NECK_BEHIND_EYES_M])
+    """The point the head turns about (3,); fixed in the world for a take, behind the eyes as the body faces."""
+    behind = _rot_y(pose.facing_yaw_deg) @ np.array([0.0, -NECK_BELOW_EYES_M, NECK_BEHIND_EYES_M])
+    return eye_midpoint_zero_pose_m(pose) + behind
 
 
 def eye_positions_world(pose: SubjectPose) -> dict[str, np.ndarray]:
     """Eyeball rotation centres in world metres: ``{"left": (3,), "right": (3,)}`` (the subject's own sides)."""
-    rot = head_rotation(pose.yaw_deg, pose.pitch_deg, pose.roll_deg)
+    rot = pose.head_R_world()
     pivot = neck_pivot_world_m(pose)
     # Head-frame offsets of each eye from the pivot: the left eye is at -x (the subject's left).
     from_pivot = np.array([0.0, NECK_BELOW_EYES_M, -NECK_BEHIND_EYES_M])

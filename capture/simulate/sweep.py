@@ -25,7 +25,6 @@ from capture.simulate.geometry import (
     build_eye_scene,
     eye_positions_world,
     gaze_rotation,
-    head_rotation,
     selfie_phone_pose,
 )
 from protocols import Protocol, pose_orientation_angle_deg, write_bytes_atomic, write_text_atomic
@@ -66,7 +65,7 @@ def _measure_pose(
 ) -> dict[str, float]:
     # As in a take: the phone on the line from the eyes to the highlight's centre, aimed at it.
     phone = selfie_phone_pose(pose, target_world_m=highlight.mean(axis=0))
-    head_R = head_rotation(pose.yaw_deg, pose.pitch_deg, pose.roll_deg)
+    head_R = pose.head_R_world()
     centres = eye_positions_world(pose)
     per_eye = {}
     for side in EYES:
@@ -128,7 +127,8 @@ def spot_sweep(
     rows = []
     for kind, row, col, yaw, pitch in iterator:
         x_m, z_m = spec.region_centre_m(row, col, protocol.grid)
-        pose = SubjectPose(x_m, z_m, height, yaw, pitch, protocol.poses.roll_deg)
+        facing = protocol.facing_yaw_deg(x_m, z_m)
+        pose = SubjectPose(x_m, z_m, height, yaw, pitch, protocol.poses.roll_deg, facing)
         rows.append(
             {
                 "kind": kind,

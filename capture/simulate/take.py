@@ -47,7 +47,6 @@ from capture.simulate.geometry import (
     eye_positions_world,
     eye_target_path,
     gaze_rotation,
-    head_rotation,
     limbus_centre_world_m,
     selfie_phone_pose,
 )
@@ -168,7 +167,9 @@ def take_geometry(job: TakeJob) -> TakeGeometry:
     proto, t = job.protocol, job.take
     fs = proto.field_spec(t.field)
     x, z = fs.position_m(t.region_row, t.region_col, t.position, proto.grid, proto.positions)
-    pose = SubjectPose(x, z, job.height_m, t.yaw_deg, t.pitch_deg, proto.poses.roll_deg)
+    pose = SubjectPose(
+        x, z, job.height_m, t.yaw_deg, t.pitch_deg, proto.poses.roll_deg, proto.facing_yaw_deg(x, z)
+    )
     # Arm's length is 35 cm, but nobody holds a phone against the screen: near the wall it comes closer.
     distance = min(SELFIE_DISTANCE_M, pose.position_z_m - WALL_CLEARANCE_M)
     w, h = job.video.display_size
@@ -187,7 +188,7 @@ def take_geometry(job: TakeJob) -> TakeGeometry:
     rear_cam = REAR_CAMERA if k % 2 else REAR_CAMERA.transposed()
     return TakeGeometry(
         pose=pose,
-        head_R=head_rotation(pose.yaw_deg, pose.pitch_deg, pose.roll_deg),
+        head_R=pose.head_R_world(),
         eyes_world_m=eye_positions_world(pose),
         phone=phone,
         front_R=front_R,
@@ -525,6 +526,7 @@ def _truth_record(
         "position": t.position,
         "position_world_m": [geo.pose.position_x_m, geo.pose.position_z_m],
         "head_pose_deg": {"yaw": geo.pose.yaw_deg, "pitch": geo.pose.pitch_deg, "roll": geo.pose.roll_deg},
+        "facing_yaw_deg": geo.pose.facing_yaw_deg,
         "head_R_world": _mat(geo.head_R),
         "eye_positions_world_m": {s: _vec(geo.eyes_world_m[s]) for s in EYES},
         "phone": {

@@ -1,7 +1,7 @@
 # A small protocol for tests and `make demo`: one field like the paper's S2, a 3x3 grid, three yaws,
 # short 1080p/30 takes. Same conventions as paper.yaml.
 name: demo
-version: 1
+version: 2
 description: >
   One field (D2, the paper's S2 highlight) on a coarse 3x3 grid; 2 s takes at 30 fps, 1920x1080.
 
@@ -19,6 +19,11 @@ poses:
   yaw_deg: [-30, 0, 30]
   pitch_deg: [0]
   roll_deg: 0
+  # At zero pose the subject faces the bright rectangle's centre, body turned about the vertical, head level:
+  # the mission's "facing a bright rectangle". Yaw and pitch turn the head from there. (v1 faced the wall
+  # everywhere, which at side regions held the eyes up to 45 degrees in their orbits and filmed the face
+  # from as far to the side; `zero_faces: wall` keeps that convention.)
+  zero_faces: highlight
 
 positions:
   training:

@@ -2,7 +2,7 @@
 # Units: metres and degrees. World frame per field: origin on the floor below the highlight centre,
 # x along the wall (right when facing it), y up, z into the room. Rows count away from the wall.
 name: paper
-version: 1
+version: 2
 description: >
   Three fields S1..S3, each with one bright rectangle; 8x8 floor regions; position runs at pose (0, 0) in
   every region (three training positions and the centre), pose runs of all 27 poses at R(4, 4).
@@ -33,6 +33,11 @@ poses:
   yaw_deg: [-60, -45, -30, -15, 0, 15, 30, 45, 60]
   pitch_deg: [-30, 0, 30]
   roll_deg: 0
+  # At zero pose the subject faces the bright rectangle's centre, body turned about the vertical, head level:
+  # the mission's "facing a bright rectangle". Yaw and pitch turn the head from there. (v1 faced the wall
+  # everywhere, which at side regions held the eyes up to 45 degrees in their orbits and filmed the face
+  # from as far to the side; `zero_faces: wall` keeps that convention.)
+  zero_faces: highlight
 
 # Offsets from the region centre, in units of the region side. The centre is always the test position.
 positions:

@@ -217,7 +217,7 @@ def make_session(
         height_m=1.75,
         field="D2",
         protocol_name="demo",
-        protocol_version=1,
+        protocol_version=load_protocol("demo").version,
         phone_model="test-phone",
         calibration="calibration/camera.yaml",
         consent=Consent(consent, "F-1" if consent else "", "2026-12-01"),

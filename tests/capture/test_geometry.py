@@ -78,6 +78,56 @@ def test_eyes_turn_with_the_head_about_the_neck():
             assert np.linalg.norm(e - pivot) == pytest.approx(reach)
 
 
+def test_a_body_turned_to_face_the_highlight_keeps_its_eyes_and_turns_its_neck():
+    base = dict(position_x_m=-1.4, position_z_m=1.2, height_m=1.75, yaw_deg=0, pitch_deg=0)
+    facing = math.degrees(math.atan2(-1.4, 1.2))
+    square = eye_positions_world(SubjectPose(**base))
+    turned_pose = SubjectPose(**base, facing_yaw_deg=facing)
+    turned = eye_positions_world(turned_pose)
+    # The body turns about the vertical through the eyes: the zero-pose eye midpoint stays put ...
+    np.testing.assert_allclose(
+        (turned["left"] + turned["right"]) / 2, (square["left"] + square["right"]) / 2, atol=1e-12
+    )
+    # ... the head looks at the floor point below the highlight's centre, level ...
+    forward = turned_pose.head_R_world() @ FORWARD_HEAD
+    to_highlight = np.array([1.4, 0.0, -1.2]) / math.hypot(1.4, 1.2)
+    assert angle_deg(forward, to_highlight) < 1e-9
+    # ... and the neck it turns about is behind the eyes as the body faces, so a head yaw is about it.
+    pivot = neck_pivot_world_m(turned_pose)
+    assert (pivot - (turned["left"] + turned["right"]) / 2) @ forward == pytest.approx(-NECK_BEHIND_EYES_M)
+    yawed = eye_positions_world(dataclasses.replace(turned_pose, yaw_deg=30))
+    for side in ("left", "right"):
+        assert np.linalg.norm(yawed[side] - pivot) == pytest.approx(np.linalg.norm(turned[side] - pivot))
+
+
+def _face_view_deg(geo) -> float:
+    """Angle between the head's forward and the line from the eye midpoint to the selfie camera."""
+    mid = (geo.eyes_world_m["left"] + geo.eyes_world_m["right"]) / 2
+    return angle_deg(geo.head_R @ FORWARD_HEAD, geo.front_C - mid)
+
+
+@pytest.mark.parametrize("protocol", ["paper", "demo"])
+def test_position_takes_film_the_face_from_in_front_when_the_subject_faces_the_highlight(protocol: str):
+    """Geometry only: facing the bright rectangle with the phone on the line to it, a position take sees
+    the face within 40 degrees everywhere on the grid; the same rig facing the wall sees it from up to
+    the eye-in-head limit of 45 degrees round and beyond, in the side columns."""
+    proto = load_protocol(protocol)
+    wall = dataclasses.replace(proto, poses=dataclasses.replace(proto.poses, zero_faces="wall"))
+    spec = default_video_spec(proto)
+    views: dict[str, list[float]] = {"highlight": [], "wall": []}
+    for p in (proto, wall):
+        for field in p.fields:
+            for take in plan_takes(p, field):
+                if take.kind != "position":
+                    continue
+                job = TakeJob(
+                    p, f"S01-{field}", "S01", 1.75, take, spec, EventRates(), 0, Path("."), Path(".")
+                )
+                views[p.poses.zero_faces].append(_face_view_deg(take_geometry(job)))
+    assert max(views["highlight"]) < 40
+    assert max(views["wall"]) > 60
+
+
 def test_bad_subject_is_a_named_error():
     with pytest.raises(GeometryError, match="height_m"):
         SubjectPose(0.0, 2.0, 17.5, 0, 0)

@@ -28,7 +28,7 @@ def make_session(root: Path, *, n_takes: int | None = None, consent: bool = True
         height_m=1.72,
         field="D2",
         protocol_name="demo",
-        protocol_version=1,
+        protocol_version=load_protocol("demo").version,
         phone_model="test",
         calibration="calibration/",
         consent=Consent(True, "C-001", "2026-12-01"),
@@ -50,7 +50,7 @@ def make_session(root: Path, *, n_takes: int | None = None, consent: bool = True
 
 def test_a_complete_session_loads(tmp_path):
     s = load_session(make_session(tmp_path))
-    assert s.info.subject == "S01" and s.protocol.ref == "demo@v1"
+    assert s.info.subject == "S01" and s.protocol.ref == load_protocol("demo").ref
     assert len(s.takes) == len(plan_takes(s.protocol, "D2"))
     assert s.takes[0].video == tmp_path / s.takes[0].planned.video_file
     assert check_coverage(tmp_path).complete

@@ -17,6 +17,7 @@ import simplejpeg
 
 from dataset import CROPS_SCHEMA, DatasetError, build_dataset, open_dataset, verify
 from dataset.synthetic import write_work_dir
+from protocols import load_protocol
 
 KEY = ["take_uid", "frame_index", "eye"]
 
@@ -109,7 +110,7 @@ def test_schema_layout_and_row_groups(small):
     info = ds.info
     assert (
         info["layout_version"] == 1
-        and info["protocol"]["ref"] == "demo@v1"
+        and info["protocol"]["ref"] == load_protocol("demo").ref
         and len(info["protocol"]["sha256"]) == 64
     )
     assert {"crops", "takes", "errors", "split"} <= set(info["path_templates"])

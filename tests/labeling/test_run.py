@@ -89,7 +89,7 @@ def test_provenance_and_no_temporaries(work):
     label_work_dir(work)
     for _, _, path in label_shards(work):
         prov = read_provenance(path)
-        assert prov and prov["protocol"] == "demo@v1" and len(prov["ingest_sha256"]) == 64
+        assert prov and prov["protocol"] == load_protocol("demo").ref and len(prov["ingest_sha256"]) == 64
         assert pq.read_schema(path).equals(LABEL_SCHEMA)
     leftovers = [p for p in (work / "labels").rglob("*") if p.name.startswith(".")]
     assert leftovers == [] and (work / "labels" / "_manifest.json").is_file()

@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import copy
+import dataclasses
+import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 
@@ -87,6 +90,21 @@ def test_region_geometry_follows_the_convention(paper):
         s2.region_centre_m(9, 1, paper.grid)
 
 
+def test_zero_pose_faces_the_highlight_centre(paper):
+    assert paper.poses.zero_faces == "highlight"
+    s1 = paper.fields["S1"]
+    for row, col in [(1, 1), (1, 8), (4, 4), (8, 2)]:
+        x, z = s1.region_centre_m(row, col, paper.grid)
+        b = math.radians(paper.facing_yaw_deg(x, z))
+        forward = np.array([-math.sin(b), -math.cos(b)])  # R_y(b) (0, 0, -1) on the floor (x, z)
+        to_highlight = -np.array([x, z]) / math.hypot(x, z)
+        assert forward @ to_highlight == pytest.approx(1.0)
+    x11, z11 = s1.region_centre_m(1, 1, paper.grid)
+    assert paper.facing_yaw_deg(x11, z11) < -60  # left of the highlight, turned right (negative yaw)
+    wall = dataclasses.replace(paper, poses=dataclasses.replace(paper.poses, zero_faces="wall"))
+    assert wall.facing_yaw_deg(x11, z11) == 0.0
+
+
 def test_orientation_angles_are_the_papers(paper):
     angles = sorted({round(pose_orientation_angle_deg(y, p), 1) for y, p in paper.poses.all_poses()})
     assert angles == [0.0, 15.0, 30.0, 33.2, 41.4, 45.0, 52.2, 60.0, 64.3]
@@ -133,6 +151,7 @@ def test_plan_files_round_trip(tmp_path: Path, paper):
         (lambda d: d["fields"]["S2"].update(region_side_m="50cm"), "fields.S2.region_side_m", "'50cm'"),
         (lambda d: d["poses"].update(yaw_deg=[0, 0]), "poses.yaw_deg", "duplicate"),
         (lambda d: d["poses"].update(pitch_deg=[0, 120]), "poses.pitch_deg[1]", "120"),
+        (lambda d: d["poses"].update(zero_faces="door"), "poses.zero_faces", "'door'"),
         (lambda d: d["runs"].update(pose_region=[9, 4]), "runs.pose_region", "outside"),
         (lambda d: d["validity"].update(sharpnes_min=1), "validity.sharpnes_min", "unknown threshold"),
         (
