@@ -55,12 +55,12 @@ validity:
   sharpness_rel_min: 0.76
   blur_openness_min: 0.45
   blur_openness_rel_min: 0.85
-  openness_min: 0.35
+  openness_min: 0.3  # v2: 0.35 closed eyes mid-blink that the simulator still had half open
   spot_area_min_px: 6
   spot_occluded_max: 0.3
   spot_edge_cut_max: 0.4
   spot_hidden_max: 0.7
-  spot_area_rel_min: 0.4
+  spot_area_rel_min: 0.5  # v2: 0.4 let spots with 40-45 % hidden (a half-size piece left) through
   exposure_over_max: 0.2
   exposure_under_max: 0.6
   face_score_min: 0.5
