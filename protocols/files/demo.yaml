@@ -1,6 +1,8 @@
 # A small protocol for tests and `make demo`: one field like the paper's S2, a 3x3 grid, three yaws,
 # short 1080p/30 takes. Same conventions as paper.yaml.
 name: demo
+# v2 (December 2026): the zero pose faces the highlight (poses.zero_faces); validity openness_min 0.3,
+# spot_area_rel_min 0.5. v1 faced the wall; sessions recorded under v1 name it in session.yaml and are refused.
 version: 2
 description: >
   One field (D2, the paper's S2 highlight) on a coarse 3x3 grid; 2 s takes at 30 fps, 1920x1080.

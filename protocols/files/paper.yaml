@@ -2,6 +2,8 @@
 # Units: metres and degrees. World frame per field: origin on the floor below the highlight centre,
 # x along the wall (right when facing it), y up, z into the room. Rows count away from the wall.
 name: paper
+# v2 (December 2026): the zero pose faces the highlight (poses.zero_faces); validity openness_min 0.3,
+# spot_area_rel_min 0.5. v1 faced the wall; sessions recorded under v1 name it in session.yaml and are refused.
 version: 2
 description: >
   Three fields S1..S3, each with one bright rectangle; 8x8 floor regions; position runs at pose (0, 0) in
