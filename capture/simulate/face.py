@@ -284,12 +284,22 @@ def _apply(affine: np.ndarray, pts: np.ndarray) -> np.ndarray:
     return np.asarray(pts, dtype=np.float64) @ affine[:, :2].T + affine[:, 2]
 
 
+# The lower lid follows the eye's vertical gaze this much of the upper lid's one to one (it drops in
+# down-gaze, rises a little in up-gaze).
+LOWER_LID_FOLLOW = 0.4
+LIFT_STEP_PX = 0.25
+MASK_CACHE_SIZE = 48
+
+
 class EyeOpening:
     """One eye's lids in a frame: a fixed box around the opening and soft masks for any openness.
 
     ``openness`` is the lid aperture over the photo's natural aperture: 1 open, 0 shut (the upper lid
-    comes down onto the lower one, as in a blink). Masks are float32 in box coordinates, cached per
-    openness step of 1/64.
+    comes down onto the lower one, as in a blink). ``lift_px`` moves the lids with the eye's vertical
+    gaze (lid-eye coordination: the upper lid follows the eye up and down about one to one, the lower lid
+    LOWER_LID_FOLLOW of that), in frame pixels along the eye's own vertical, positive up. Masks are
+    float32 in box coordinates, cached per openness step of 1/64 and lift step of LIFT_STEP_PX (the
+    MASK_CACHE_SIZE last used).
     """
 
     def __init__(
@@ -311,7 +321,7 @@ class EyeOpening:
         if self._v[1] < 0:
             self._v = -self._v
         self.natural_aperture_px = self._aperture(self.upper)
-        self._cache: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        self._cache: dict[tuple[int, int], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
 
     @property
     def in_frame(self) -> bool:
@@ -324,35 +334,52 @@ class EyeOpening:
         order = np.argsort(lu)
         return np.interp(u, lu[order], lv[order])
 
+    def lift_px(self, iris_px: tuple[float, float], lids_iris_px: np.ndarray) -> float:
+        """How far the lids move with an iris at ``iris_px`` when they were placed around one at
+        ``lids_iris_px`` (both frame pixels): the iris's shift along the eye's vertical, positive up."""
+        return -float(
+            (np.asarray(iris_px, dtype=np.float64) - np.asarray(lids_iris_px, dtype=np.float64)) @ self._v
+        )
+
+    def lower_at(self, lift_px: float = 0.0) -> np.ndarray:
+        """The lower lid (n, 2) in frame pixels, lifted with the gaze."""
+        return self.lower - (LOWER_LID_FOLLOW * float(lift_px)) * self._v
+
     def _aperture(self, upper: np.ndarray) -> float:
         u = (upper - self.upper[0]) @ self._u
         v = (upper - self.upper[0]) @ self._v
         return float(np.max(self._lower_v_at(u) - v)) if len(u) else 0.0
 
-    def upper_at(self, openness: float) -> np.ndarray:
-        """The upper lid (n, 2) in frame pixels when the eye is ``openness`` open."""
+    def upper_at(self, openness: float, lift_px: float = 0.0) -> np.ndarray:
+        """The upper lid (n, 2) in frame pixels when the eye is ``openness`` open, lifted with the gaze."""
         u = (self.upper - self.upper[0]) @ self._u
-        v = (self.upper - self.upper[0]) @ self._v
-        lv = self._lower_v_at(u)
+        v = (self.upper - self.upper[0]) @ self._v - float(lift_px)
+        lv = self._lower_v_at(u) - LOWER_LID_FOLLOW * float(lift_px)
         v_new = lv + float(np.clip(openness, 0.0, 1.0)) * (v - lv)
         return self.upper[0] + u[:, None] * self._u + v_new[:, None] * self._v
 
-    def aperture_px(self, openness: float) -> float:
-        return self.natural_aperture_px * float(np.clip(openness, 0.0, 1.0))
+    def aperture_px(self, openness: float, lift_px: float = 0.0) -> float:
+        """Largest lid distance: looking up widens the opening, looking down narrows it."""
+        natural = max(0.0, self.natural_aperture_px + (1.0 - LOWER_LID_FOLLOW) * float(lift_px))
+        return natural * float(np.clip(openness, 0.0, 1.0))
 
-    def masks(self, openness: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def masks(self, openness: float, lift_px: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(opening, shade, lashes) for the box: opening coverage, eyeball shading factor, lash coverage."""
-        key = int(round(float(np.clip(openness, 0.0, 1.0)) * 64))
-        if key not in self._cache:
-            self._cache[key] = self._render_masks(key / 64)
-        return self._cache[key]
+        key = (int(round(float(np.clip(openness, 0.0, 1.0)) * 64)), int(round(float(lift_px) / LIFT_STEP_PX)))
+        got = self._cache.pop(key, None)
+        if got is None:
+            got = self._render_masks(key[0] / 64, key[1] * LIFT_STEP_PX)
+            if len(self._cache) >= MASK_CACHE_SIZE:
+                self._cache.pop(next(iter(self._cache)))
+        self._cache[key] = got  # most recently used last
+        return got
 
-    def _render_masks(self, openness: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _render_masks(self, openness: float, lift_px: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         x0, y0, x1, y1 = self.box
         bw, bh = x1 - x0, y1 - y0
         ss = 4  # supersampled polygons: smooth lid edges at any scale
-        upper = self.upper_at(openness) - (x0, y0)
-        lower = self.lower - (x0, y0)
+        upper = self.upper_at(openness, lift_px) - (x0, y0)
+        lower = self.lower_at(lift_px) - (x0, y0)
         big = np.zeros((bh * ss, bw * ss), np.uint8)
         poly = np.vstack([upper, lower[::-1]])
         if openness > 0.02:

@@ -243,6 +243,7 @@ class _EyeState:
     iris_radius_px: float
     spot_area_mm2: float
     phone_hole_fraction: float
+    lid_lift_px: float  # how far this gaze moves the lids (EyeOpening.lift_px)
 
 
 def _to_display(rgb_linear: np.ndarray) -> np.ndarray:
@@ -256,6 +257,7 @@ def _render_state(
     side: str,
     target: np.ndarray,
     opening: EyeOpening,
+    lids_iris_px: np.ndarray,
 ) -> _EyeState:
     centre = geo.eyes_world_m[side]
     eye_R = gaze_rotation(geo.head_R, centre, target, MAX_EYE_IN_HEAD_DEG)
@@ -273,8 +275,10 @@ def _render_state(
     u, v, side10 = eye_crop_in_frame(scene, geo.front_R, geo.front_K.K, 10.0)
     px_per_mm = side10 / 10.0
     x0, y0, x1, y1 = opening.box
+    # The lids follow the eye up and down (they were placed around the eye looking at the phone).
+    lift = opening.lift_px((u, v), lids_iris_px)
     # The eyeball only shows through the lids: trace the opening (plus the blur's reach), not the box.
-    lids = np.vstack([opening.upper, opening.lower])
+    lids = np.vstack([opening.upper_at(1.0, lift), opening.lower_at(lift)])
     half = float(np.max(np.abs(lids - (u, v)))) + 3.0 * job.blur_sigma_px + 2.0
     size = 2 * int(math.ceil(half)) + 1
     # Crop exactly `size` frame pixels wide: the render pastes at scale 1, shifted by a sub-pixel amount.
@@ -295,6 +299,7 @@ def _render_state(
         iris_radius_px=LIMBUS_RADIUS_MM * px_per_mm,
         spot_area_mm2=render.spot_area_mm2,
         phone_hole_fraction=render.phone_hole_fraction,
+        lid_lift_px=lift,
     )
 
 
@@ -324,7 +329,7 @@ class _Eye:
         lo, hi = 0.0, 1.0
         for _ in range(7):
             mid = (lo + hi) / 2
-            opening = self.opening.masks(mid)[0]
+            opening = self.opening.masks(mid, self.states[state].lid_lift_px)[0]
             hidden = 1.0 - float((self.states[state].spot * opening).sum()) / full
             lo, hi = (mid, hi) if hidden > hide else (lo, mid)
         return (lo + hi) / 2
@@ -356,14 +361,17 @@ def simulate_take(job: TakeJob, face: FaceModel) -> dict[str, Any]:
     times = spec.frame_times_s(job.rng(RNG_TIMES))
     n = len(times)
 
-    affine = face_affine(face, face_targets_px(geo, face))
+    targets_px = face_targets_px(geo, face)
+    affine = face_affine(face, targets_px)
     face_sharp = warp_face(face, affine, (W, H))
     static = cv2.GaussianBlur(face_sharp, (0, 0), job.blur_sigma_px)
     pad = int(math.ceil(3 * job.blur_sigma_px)) + 1
     iod_frame = float(
         np.linalg.norm(affine[:, :2] @ (face.iris_centre_px["left"] - face.iris_centre_px["right"]))
     )
-    margin = pad + 3 + int(math.ceil(0.06 * iod_frame))
+    # room around the lids for lashes, strokes and the lids' travel with the gaze (15 degrees up or down
+    # moves the iris about 3 mm, 0.05 of the inter-ocular distance)
+    margin = pad + 3 + int(math.ceil(0.11 * iod_frame))
     openings = {s: EyeOpening(face, s, affine, (W, H), margin) for s in EYES}
 
     targets = eye_target_path(geo.pose, geo.phone, n, job.rng(RNG_GAZE), fps=spec.fps)
@@ -376,7 +384,7 @@ def simulate_take(job: TakeJob, face: FaceModel) -> dict[str, Any]:
             s,
             openings[s],
             face_sharp,
-            [_render_state(job, geo, corners, s, t, openings[s]) for t in state_targets],
+            [_render_state(job, geo, corners, s, t, openings[s], targets_px[s]) for t in state_targets],
             pad,
         )
         for s in EYES
@@ -408,7 +416,7 @@ def simulate_take(job: TakeJob, face: FaceModel) -> dict[str, Any]:
                         occl_cache[key] = _occluder(eye, st, occl, rng_ev)
                     lid_open, strokes = occl_cache[key]
                     openness = min(openness, lid_open)
-                opening, shade, lashes = eye.opening.masks(openness)
+                opening, shade, lashes = eye.opening.masks(openness, state.lid_lift_px)
                 comp = composite_eye(eye.face_box, state.eyeball, opening, shade, lashes, strokes, state.spot)
                 blurred = cv2.GaussianBlur(comp, (0, 0), job.blur_sigma_px)
                 ix0, iy0, ix1, iy1 = eye.inner
@@ -430,7 +438,7 @@ def simulate_take(job: TakeJob, face: FaceModel) -> dict[str, Any]:
                     _in_frame(state.iris_px, state.iris_radius_px, W, H) and eye.opening.in_frame
                 )
                 rows["openness"].append(openness)
-                rows["lid_aperture_px"].append(eye.opening.aperture_px(openness))
+                rows["lid_aperture_px"].append(eye.opening.aperture_px(openness, state.lid_lift_px))
                 rows["blink"].append(blink)
                 rows["motion_blur"].append(blur is not None)
                 rows["blur_length_px"].append(blur_len)
@@ -487,12 +495,13 @@ def _occluder(
         centre = np.array(eye.states[state].iris_px) - (x0, y0)
     radius = math.sqrt(max(total, 1.0) / math.pi)
     x0, y0, x1, y1 = eye.opening.box
-    lid = eye.opening.upper_at(1.0) - (x0, y0)
+    lift = eye.states[state].lid_lift_px
+    lid = eye.opening.upper_at(1.0, lift) - (x0, y0)
     mask = stroke_mask(
         (x1 - x0, y1 - y0), centre, radius, ev.occluder or "hair", ev.strength, ev.angle_deg, rng, lid
     )
     # Keep strokes on the eye: the box edge must stay untouched so the blurred paste is seamless.
-    grow = cv2.dilate(eye.opening.masks(1.0)[0], np.ones((5, 5), np.uint8))
+    grow = cv2.dilate(eye.opening.masks(1.0, lift)[0], np.ones((5, 5), np.uint8))
     return 1.0, mask * np.clip(grow * 2, 0, 1)
 
 
@@ -572,7 +581,7 @@ def _truth_record(
 TRUTH_RECORD_KEY = b"ciskit.simulate.take"
 FINGERPRINT_KEY = b"ciskit.simulate.fingerprint"
 # Bump when the rendering changes, so that reruns redo old takes instead of resuming them.
-RENDER_VERSION = 2  # 2: the phone is held on the line to the highlight's centre
+RENDER_VERSION = 3  # 2: the phone is held on the line to the highlight's centre; 3: lids follow the gaze
 
 
 def truth_table_path(job: TakeJob) -> Path:

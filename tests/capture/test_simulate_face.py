@@ -97,6 +97,26 @@ def test_lid_masks_close_with_openness(astronaut):
     assert 0.2 * eye.width_px < eye.natural_aperture_px < 0.5 * eye.width_px  # eyes are wider than open
 
 
+def test_lids_follow_the_eyes_vertical_gaze(astronaut):
+    _, face = astronaut
+    A = np.array([[4.0, 0, 0], [0, 4.0, 0]])
+    eye = EyeOpening(face, "right", A, (2048, 2048), margin_px=40)
+    centre = (eye.upper.mean(axis=0) + eye.lower.mean(axis=0)) / 2
+    up = centre - 10.0 * eye._v  # an iris 10 px higher along the eye's own vertical
+    assert eye.lift_px(tuple(up), centre) == pytest.approx(10.0)
+    assert eye.lift_px(tuple(centre + 10.0 * eye._v), centre) == pytest.approx(-10.0)
+    # The upper lid moves with it one to one, the lower lid 0.4 of that: looking up widens the opening.
+    np.testing.assert_allclose(eye.upper_at(1.0, 10.0), eye.upper - 10.0 * eye._v, atol=1e-9)
+    np.testing.assert_allclose(eye.lower_at(10.0), eye.lower - 4.0 * eye._v, atol=1e-9)
+    assert eye.aperture_px(1.0, 10.0) == pytest.approx(eye.natural_aperture_px + 6.0)
+    assert eye.aperture_px(0.5, -10.0) == pytest.approx((eye.natural_aperture_px - 6.0) / 2)
+    # The opening's mask moves up with the lids (its centroid by between 4 and 10 px).
+    ys = np.arange(eye.masks(1.0)[0].shape[0])[:, None]
+    rest, lifted = eye.masks(1.0)[0], eye.masks(1.0, 10.0)[0]
+    shift = (rest * ys).sum() / rest.sum() - (lifted * ys).sum() / lifted.sum()
+    assert 4.0 < shift < 10.0 and lifted.sum() > rest.sum()
+
+
 def test_blinks_close_then_reopen():
     assert blink_openness(0.0) == pytest.approx(1.0, abs=0.05)
     assert blink_openness(0.35) == 0.0

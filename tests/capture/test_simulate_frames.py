@@ -75,6 +75,17 @@ def test_spot_area_in_the_decoded_frame_matches_the_sidecar(hd_take):
             )
 
 
+def test_the_lids_open_wider_as_the_eye_looks_up(tmp_path: Path):
+    """Lid-eye coordination in the sidecar: over a take's open frames the lid aperture follows the
+    iris's height in the frame (up: smaller y, wider), instead of staying what the face photo had."""
+    spec = VideoSpec(width=1920, height=1080, fps=30, duration_s=4.0)
+    _, df = _one_take(tmp_path, spec, EventRates(0, 0, 0), seed=3)
+    for eye in ("left", "right"):
+        rows = df[df.eye == eye]
+        assert rows.iris_y_px.max() - rows.iris_y_px.min() > 1.0, "the gaze should wander"
+        assert np.corrcoef(rows.iris_y_px, rows.lid_aperture_px)[0, 1] < -0.9
+
+
 def test_mediapipe_finds_the_face_and_the_irises_where_the_truth_says(hd_take):
     frames, df = hd_take
     errors = []
