@@ -294,7 +294,7 @@ MASK_CACHE_SIZE = 48
 class EyeOpening:
     """One eye's lids in a frame: a fixed box around the opening and soft masks for any openness.
 
-    ``openness`` is the lid aperture over the photo's natural aperture: 1 open, 0 shut (the upper lid
+    ``openness`` closes the lids: 1 open (the photo's natural aperture, at no lift), 0 shut (the upper lid
     comes down onto the lower one, as in a blink). ``lift_px`` moves the lids with the eye's vertical
     gaze (lid-eye coordination: the upper lid follows the eye up and down about one to one, the lower lid
     LOWER_LID_FOLLOW of that), in frame pixels along the eye's own vertical, positive up. Masks are
