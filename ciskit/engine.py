@@ -193,9 +193,19 @@ def _run_pool(
             while batch or inflight:
                 while batch and len(inflight) < width:
                     i = batch.pop()
+                    try:
+                        fut = pool.submit(_call, fn, todo[i])
+                    except BrokenProcessPool:
+                        # a worker died after the last wait() returned another task's result: i never
+                        # started, so it goes back to its batch; the tasks in flight are the suspects
+                        batch.append(i)
+                        broken = True
+                        break
                     attempts[i] += 1
                     started[i] = time.perf_counter()
-                    inflight[pool.submit(_call, fn, todo[i])] = i
+                    inflight[fut] = i
+                if broken:
+                    break
                 done, _ = wait(inflight, return_when=FIRST_COMPLETED)
                 for fut in done:
                     i = inflight.pop(fut)

@@ -49,6 +49,31 @@ def test_pool_reports_every_task_and_survives_failures() -> None:
     assert "worker process died" in (results[5].error or "") and results[5].attempts == 2
 
 
+def test_a_pool_found_broken_at_submit_loses_no_task(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A worker can die after wait() returned another task's result: the next submit then raises
+    BrokenProcessPool. That task never started; it and the ones in flight must still run, once each."""
+    from concurrent.futures import ProcessPoolExecutor
+    from concurrent.futures.process import BrokenProcessPool
+
+    import ciskit.engine as engine
+
+    class BreaksAtThirdSubmit(ProcessPoolExecutor):
+        submits = 0
+
+        def submit(self, fn, /, *args, **kwargs):  # type: ignore[no-untyped-def]
+            type(self).submits += 1
+            if type(self).submits == 3:
+                raise BrokenProcessPool("a child process terminated abruptly")
+            return super().submit(fn, *args, **kwargs)
+
+    monkeypatch.setattr(engine, "ProcessPoolExecutor", BreaksAtThirdSubmit)
+    seen: list[TaskResult] = []
+    results = run_tasks(square_or_fail, [0, 1, 2, 4, 6], workers=2, on_result=seen.append, max_retries=1)
+    assert BreaksAtThirdSubmit.submits > 5  # it did break, and the engine went on
+    assert sorted(r.index for r in seen) == list(range(5))  # each reported exactly once
+    assert [r.value for r in results] == [0, 1, 4, 16, 36] and all(r.ok for r in results)
+
+
 def test_in_process_and_progress(capsys: pytest.CaptureFixture[str]) -> None:
     results = run_tasks(
         square_or_fail, [1, 2, 3], workers=0, progress=True, desc="squares", units=lambda v: v
