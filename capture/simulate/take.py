@@ -161,6 +161,20 @@ class TakeGeometry:
     rear_C: np.ndarray
     rear_camera: PinholeCamera
 
+    def view_angle_deg(self) -> float:
+        """How obliquely the selfie camera sees the face (see :func:`view_angle_deg`)."""
+        return _view_angle_deg(
+            self.head_R, np.mean([self.eyes_world_m[s] for s in EYES], axis=0), self.front_C
+        )
+
+
+def _view_angle_deg(head_R: np.ndarray, eye_midpoint_m: np.ndarray, camera_m: np.ndarray) -> float:
+    """Angle between the head's forward direction and the line from the eye midpoint to the camera."""
+    forward = np.asarray(head_R, dtype=np.float64) @ np.array([0.0, 0.0, -1.0])
+    to_camera = np.asarray(camera_m, dtype=np.float64) - eye_midpoint_m
+    cos = float(forward @ to_camera / np.linalg.norm(to_camera))
+    return float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
+
 
 def take_geometry(job: TakeJob) -> TakeGeometry:
     """Subject, phone and both cameras of a take, from the protocol and the job's seed."""
@@ -516,11 +530,8 @@ def _vec(a: np.ndarray) -> list[float]:
 def view_angle_deg(take_record: dict[str, Any]) -> float:
     """How obliquely the selfie camera sees the face in a take of truth.json (:func:`_truth_record`): the
     angle between the head's forward direction and the line from the eye midpoint to the front camera."""
-    forward = np.asarray(take_record["head_R_world"], dtype=np.float64) @ np.array([0.0, 0.0, -1.0])
     eyes = np.mean([take_record["eye_positions_world_m"][s] for s in EYES], axis=0)
-    to_camera = np.asarray(take_record["front_camera"]["C_world_m"], dtype=np.float64) - eyes
-    cos = float(forward @ to_camera / np.linalg.norm(to_camera))
-    return float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
+    return _view_angle_deg(take_record["head_R_world"], eyes, take_record["front_camera"]["C_world_m"])
 
 
 def _truth_record(

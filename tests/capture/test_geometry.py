@@ -100,12 +100,6 @@ def test_a_body_turned_to_face_the_highlight_keeps_its_eyes_and_turns_its_neck()
         assert np.linalg.norm(yawed[side] - pivot) == pytest.approx(np.linalg.norm(turned[side] - pivot))
 
 
-def _face_view_deg(geo) -> float:
-    """Angle between the head's forward and the line from the eye midpoint to the selfie camera."""
-    mid = (geo.eyes_world_m["left"] + geo.eyes_world_m["right"]) / 2
-    return angle_deg(geo.head_R @ FORWARD_HEAD, geo.front_C - mid)
-
-
 @pytest.mark.parametrize("protocol", ["paper", "demo"])
 def test_position_takes_film_the_face_from_in_front_when_the_subject_faces_the_highlight(protocol: str):
     """Geometry only: facing the bright rectangle with the phone on the line to it, a position take sees
@@ -123,7 +117,7 @@ def test_position_takes_film_the_face_from_in_front_when_the_subject_faces_the_h
                 job = TakeJob(
                     p, f"S01-{field}", "S01", 1.75, take, spec, EventRates(), 0, Path("."), Path(".")
                 )
-                views[p.poses.zero_faces].append(_face_view_deg(take_geometry(job)))
+                views[p.poses.zero_faces].append(take_geometry(job).view_angle_deg())
     assert max(views["highlight"]) < 40
     assert max(views["wall"]) > 60
 
