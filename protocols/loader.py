@@ -180,7 +180,7 @@ def parse_protocol(raw: Any, *, source: str = "<memory>", sha256: str = "") -> P
                 raise r.fail(f"poses.{label}[{i}]", f"expected an angle within +-90 degrees, found {v}")
         if len(set(values)) != len(values):
             raise r.fail(f"poses.{label}", f"duplicate angles in {list(values)}")
-    zero_faces = str(poses_raw.get("zero_faces", "wall"))
+    zero_faces = r.string(poses_raw, "zero_faces", "poses") if "zero_faces" in poses_raw else "wall"
     if zero_faces not in ZERO_FACES:
         raise r.fail("poses.zero_faces", f"expected one of {list(ZERO_FACES)}, found {zero_faces!r}")
     poses = PoseSpec(
