@@ -42,7 +42,8 @@ from labeling.schema import REASONS
 # 8: no blink partner (it flagged open eyes beside a lowered lid on held-out seeds)
 # 9: the reference sharpness is the eye's median within REFERENCE_WINDOW_S, not over the whole take
 # 10: that window counted in frames (the same at a constant rate, its ends exact)
-SCORING_VERSION = 10
+# 11: a spot far from its eye's usual place is spot_missing too (what was found is not the spot)
+SCORING_VERSION = 11
 
 # Which thresholds feed each reason (names are protocols.loader.VALIDITY_KEYS); calibration fits these.
 REASON_THRESHOLDS: dict[str, tuple[str, ...]] = {
@@ -346,12 +347,13 @@ def score_crops(
     moved_away = (
         present & (col[TAKE_SPOT_MOVED] > SPOT_MOVED_RADII) & (col[TAKE_SPOT_SHARE] >= USUAL_SPOT_SHARE)
     )
-    s["spot_occluded"] = np.where(
-        moved_away,
-        np.maximum(s["spot_occluded"], _max_score(col[TAKE_SPOT_MOVED], SPOT_MOVED_RADII)),
-        s["spot_occluded"],
-    )
+    moved_score = _max_score(col[TAKE_SPOT_MOVED], SPOT_MOVED_RADII)
+    s["spot_occluded"] = np.where(moved_away, np.maximum(s["spot_occluded"], moved_score), s["spot_occluded"])
     f["spot_occluded"] |= moved_away
+    # ... and what was found is not the spot: the spot itself is not found (at 4K a lock that hides the
+    # whole spot left the search a patch of sclera or lid 124-130 px big, which read as present)
+    s["spot_missing"] = np.where(moved_away, np.maximum(s["spot_missing"], moved_score), s["spot_missing"])
+    f["spot_missing"] |= moved_away
 
     s["overexposed"] = _max_score(col["exposure_over"], t["exposure_over_max"])
     f["overexposed"] = col["exposure_over"] > t["exposure_over_max"]

@@ -215,9 +215,11 @@ def test_a_spot_much_smaller_than_the_take_shows_it_is_occluded():
     left = np.array(table["eye"].to_pylist()) == "left"
     frames = table["frame_index"].to_numpy()
     hidden = left & np.isin(frames, (5, 6, 7, 8))
-    # the patch found where the lock hides the spot lies far from the eye's usual spot: not the spot
+    # the patch found where the lock hides the spot lies far from the eye's usual spot: not the spot, so
+    # the spot is missing as well as hidden (as where nothing is found)
     patch = left & (frames >= 20)
-    assert all(v.reasons_of(i) == ["spot_occluded"] for i in np.nonzero(hidden | patch)[0])
+    assert all(v.reasons_of(i) == ["spot_occluded"] for i in np.nonzero(hidden)[0])
+    assert all(v.reasons_of(i) == ["spot_missing", "spot_occluded"] for i in np.nonzero(patch)[0])
     assert v.valid[~hidden & ~patch].all()
     moved = table["spot_moved_radii"].to_numpy(zero_copy_only=False)
     assert moved[patch].min() > 0.8 and moved[left & ~patch].max() < 0.1
