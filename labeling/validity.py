@@ -43,7 +43,9 @@ from labeling.schema import REASONS
 # 9: the reference sharpness is the eye's median within REFERENCE_WINDOW_S, not over the whole take
 # 10: that window counted in frames (the same at a constant rate, its ends exact)
 # 11: a spot far from its eye's usual place is spot_missing too (what was found is not the spot)
-SCORING_VERSION = 11
+# 12: a spot at LID_CLEAR_AREA_REL of its usual size or more is not under the lid where the eye's spot is
+#     usually clear of it (spot_lid_take)
+SCORING_VERSION = 12
 
 # Which thresholds feed each reason (names are protocols.loader.VALIDITY_KEYS); calibration fits these.
 REASON_THRESHOLDS: dict[str, tuple[str, ...]] = {
@@ -92,6 +94,7 @@ TAKE_SPOT_SHARE = "spot_share"
 TAKE_SPOT_AREA = "spot_area_rel"
 TAKE_SHARPNESS = "sharpness_take"
 TAKE_SPOT_MOVED = "spot_moved_radii"
+TAKE_SPOT_LID = "spot_lid_take"
 # The spot's place on the cornea is fixed by the take's pose and field, and the subject looks at the phone
 # throughout: a "spot" this far (limbus radii) from where the eye's spot usually lies in the take is a
 # bright patch of iris, sclera or lid the search found because something hides the spot (simulated clean
@@ -113,6 +116,9 @@ SPLIT_SPOT_AREA_REL = 0.8
 # ... and such a spot split wide apart (spot_hidden over this: 0.7-0.85 on those clean frames) reads as cut
 # by the cornea's edge too (spot_edge_cut 0.4-0.43 there): its edge cut does not count either
 PHONE_SPLIT_HIDDEN = 0.7
+# A spot this close to its eye's usual area (spot_area_rel), of an eye whose spot is usually clear of the lid
+# in the take (spot_lid_take), is not under the lid: the locator drew the lid through it
+LID_CLEAR_AREA_REL = 0.7
 # Thresholds that shape the derived measures but are not compared with a measurement of their own.
 DERIVATION_THRESHOLDS = ("blur_openness_min", "blur_openness_rel_min", "motion_blur_max")
 
@@ -137,6 +143,7 @@ MEASUREMENT_COLUMNS = (
     TAKE_SPOT_AREA,
     TAKE_SHARPNESS,
     TAKE_SPOT_MOVED,
+    TAKE_SPOT_LID,
 )
 
 
@@ -322,16 +329,22 @@ def score_crops(
     whole = area_rel >= SPLIT_SPOT_AREA_REL
     pieces = np.where(whole, np.nan, col["spot_hidden"])
     edge_cut = np.where(whole & (col["spot_hidden"] > PHONE_SPLIT_HIDDEN), np.nan, col["spot_edge_cut"])
+    # a spot at its usual size, of an eye whose spot is usually clear of the lid in the take, lies on the
+    # lid only as the locator drew the lid: its lid line cut through the spot (it read clean simulated 4K
+    # spots 0.34-0.67 on the lid, at 1.1-1.2 of their usual area); a lid over the spot all take long
+    # (the usual area itself cut) is still seen
+    lid_clear = (area_rel >= LID_CLEAR_AREA_REL) & (col[TAKE_SPOT_LID] <= t["spot_occluded_max"])
+    under_lid = np.where(lid_clear, np.nan, col["spot_under_lid"])
     s["spot_occluded"] = np.maximum.reduce(
         [
-            _max_score(col["spot_under_lid"], t["spot_occluded_max"]),
+            _max_score(under_lid, t["spot_occluded_max"]),
             _max_score(edge_cut, t["spot_edge_cut_max"]),
             _max_score(pieces, t["spot_hidden_max"]),
         ]
     )
     s["spot_occluded"] = np.maximum(s["spot_occluded"], _min_score(area_rel, t["spot_area_rel_min"]))
     f["spot_occluded"] = (
-        (col["spot_under_lid"] > t["spot_occluded_max"])
+        (under_lid > t["spot_occluded_max"])
         | (edge_cut > t["spot_edge_cut_max"])
         | (pieces > t["spot_hidden_max"])
         | (area_rel < t["spot_area_rel_min"])
@@ -388,6 +401,7 @@ SHARD_COLUMNS = tuple(
                 TAKE_SPOT_AREA,
                 TAKE_SHARPNESS,
                 TAKE_SPOT_MOVED,
+                TAKE_SPOT_LID,
             )
         ]
         + list(TAKE_MEASURE_COLUMNS)
@@ -487,12 +501,20 @@ def with_take_measures(crops: pa.Table, thresholds: Thresholds) -> pa.Table:
         per_frame[~np.isfinite(per_frame)] = np.nan
         out = np.exp(per_frame.min(axis=1))[inverse]
     area_rel, moved = _spot_area_rel(crops, thresholds, out, eye, can_judge)
+    lid_take = np.full(n, np.nan)
+    if n and "spot_under_lid" in crops.column_names:
+        lid = _column(crops, "spot_under_lid", n)
+        for e in np.unique(eye):
+            mine = can_judge & (eye == e) & np.isfinite(lid)
+            if mine.sum() >= MIN_REFERENCE_CROPS:
+                lid_take[eye == e] = np.median(lid[mine])
     for name, values in (
         (TAKE_RELATIVE_SHARPNESS, out),
         (TAKE_SPOT_SHARE, share),
         (TAKE_SPOT_AREA, area_rel),
         (TAKE_SHARPNESS, sharp_take),
         (TAKE_SPOT_MOVED, moved),
+        (TAKE_SPOT_LID, lid_take),
     ):
         if name in crops.column_names:
             crops = crops.drop_columns([name])

@@ -271,6 +271,32 @@ def test_a_spot_split_by_the_phone_is_not_occluded_but_one_cut_smaller_is():
     assert alone.reasons_of(0) == ["spot_occluded"]
 
 
+def test_a_spot_at_its_usual_size_is_not_under_a_lid_the_locator_drew_through_it():
+    rows = [{"frame_index": f, "eye": e} for f in range(30) for e in ("left", "right")]
+    for r in rows:
+        f, left = r["frame_index"], r["eye"] == "left"
+        if left and f in (3, 4, 5):
+            r["spot_under_lid"] = 0.6  # the locator's lid line runs through a spot of its usual size
+        if left and f in (20, 21):
+            # the lid came down over 40 % of it: over spot_area_rel_min, so only the lid share can tell
+            r |= {"spot_under_lid": 0.6, "spot_area_px": 36.0}
+        if not left:
+            r["spot_under_lid"] = 0.5  # a lid over this eye's spot all take long: its usual area is cut
+    table = with_take_measures(_take(rows), THR)
+    lid_take = table["spot_lid_take"].to_numpy(zero_copy_only=False)
+    left = np.array(table["eye"].to_pylist()) == "left"
+    assert np.allclose(lid_take[left], 0.0) and np.allclose(lid_take[~left], 0.5)
+    v = score_crops(table, THR)
+    frames = table["frame_index"].to_numpy()
+    lowered = left & np.isin(frames, (20, 21))
+    assert all(v.reasons_of(i) == ["spot_occluded"] for i in np.nonzero(lowered | ~left)[0])
+    assert v.valid[left & ~lowered].all()
+    rel = table["spot_area_rel"].to_numpy(zero_copy_only=False)
+    assert np.allclose(rel[lowered], 0.6) and THR["spot_area_rel_min"] < 0.6
+    # one crop alone has no take to tell: its lid share decides
+    assert score_crops(_take([rows[2 * 3]]), THR).reasons_of(0) == ["spot_occluded"]
+
+
 def test_the_reference_sharpness_follows_where_the_eyes_look():
     # 90 frames at 30 fps; over frames 0-29 the eyes look elsewhere and every edge reads 0.7 of its
     # steepness elsewhere in the take (a take-wide median would call that second "blurred"); frame 15
