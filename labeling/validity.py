@@ -419,8 +419,9 @@ REFERENCE_WINDOW_S = 0.5
 
 def with_take_measures(crops: pa.Table, thresholds: Thresholds) -> pa.Table:
     """``crops`` (one take's rows) with the derived columns ``sharpness_rel``, ``spot_share``,
-    ``spot_area_rel``, ``sharpness_take`` and ``spot_moved_radii`` appended (float32, null where not
-    judged; ``spot_moved_radii``: see :data:`SPOT_MOVED_RADII`).
+    ``spot_area_rel``, ``sharpness_take``, ``spot_moved_radii`` and ``spot_lid_take`` appended (float32,
+    null where not judged; ``spot_moved_radii``: see :data:`SPOT_MOVED_RADII`; ``spot_lid_take``: the
+    eye's median ``spot_under_lid`` over its judged crops, see :data:`LID_CLEAR_AREA_REL`).
 
     ``sharpness_take``: the eye's median ``sharpness`` over its judged crops in the take (null with fewer
     than MIN_REFERENCE_CROPS). Where it is at least ``sharpness_min`` the take is usually sharp, and the
