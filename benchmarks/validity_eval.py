@@ -23,7 +23,11 @@ the bands are printed with the table:
   wide enough to hide the whole spot) and lids lowered over the whole spot.
 * crops the eye locator centred more than LOCATOR_MAX_RADII iris radii off the true iris show neither
   the truth's spot nor its iris: don't care for every reason but eye_closed, eye_out_of_frame and the
-  phone pose (counted and printed per seed; the locator is capture.eyes').
+  phone pose (counted and printed per seed; the locator is capture.eyes'). Crops of an eye in frame that
+  the locator did not find at all (no face found: labelled ``no_face``, whose false positives count)
+  have no crop and no openness: don't care for eye_closed too. At the paper protocol's 60 degree pose
+  takes MediaPipe finds no face, the truth's spot has left the cornea, and these crops were counted
+  as spot_missing misses before (9,894 of 9,937 on seeds 131-135).
 * a second pooled table counts only crops centred within LOCATOR_GOOD_RADII of the true iris (the rest
   don't care): the measurements where the locator did its job. Between the two bands the search disc
   holds sclera and lid, and the lid polylines, placed with the same error, cut through the iris or miss
@@ -124,7 +128,9 @@ def truth_classes(
     present = (occ < MISSING_NEG_OCC) & (whole >= 2 * SPOT_MIN_FRAME_PX)
     none = np.zeros(n, bool)
     # a crop the locator cut off the eye does not show the truth's spot or iris: don't care for those
-    on_eye = t.get("locator_err_radii", np.zeros(n)) <= LOCATOR_MAX_RADII
+    err = t.get("locator_err_radii", np.zeros(n))
+    on_eye = err <= LOCATOR_MAX_RADII
+    found = np.isfinite(err)  # the locator found this eye (inf: no face, no crop)
     in_frame = in_frame & on_eye
     is_open = is_open & on_eye
     # inside an injected blur the spot is smeared into the iris and the truth's spot (its area, its hidden
@@ -136,7 +142,10 @@ def truth_classes(
             t["motion_blur"] & (blur_radii >= BLUR_MIN_RADII) & in_frame,
             ~t["motion_blur"] & in_frame,
         ),
-        "eye_closed": ((openness < OPEN_POS) & t["eye_in_frame"], (openness > OPEN_NEG) & t["eye_in_frame"]),
+        "eye_closed": (
+            (openness < OPEN_POS) & t["eye_in_frame"] & found,
+            (openness > OPEN_NEG) & t["eye_in_frame"] & found,
+        ),
         "spot_occluded": (spot_judged & (occ >= OCC_POS) & ~missing, spot_judged & (occ < OCC_NEG) & present),
         "spot_missing": (spot_judged & missing, spot_judged & present),
         "eye_out_of_frame": (~t["eye_in_frame"], t["eye_in_frame"]),
@@ -215,13 +224,13 @@ def simulate_and_label(seed: int, root: Path, args: argparse.Namespace) -> tuple
     return sim, work, time.perf_counter() - t0
 
 
-def evaluate(sim: Path, work: Path) -> tuple[dict[str, Counts], dict[str, Counts], int, int, int]:
+def evaluate(sim: Path, work: Path) -> tuple[dict[str, Counts], dict[str, Counts], int, int, int, int]:
     """Counts per reason (all crops; crops within LOCATOR_GOOD_RADII only); truth rows without a label
-    row; label rows in all; crops off the true iris."""
+    row; label rows in all; crops off the true iris (not found included); eyes in frame not found."""
     labels = read_labels(work, columns=["session_id", "take_id", "frame_index", "eye", "reasons"])
     counts = {r: Counts() for r in REASONS}
     located = {r: Counts() for r in REASONS}
-    unlabelled = off_eye = 0
+    unlabelled = off_eye = not_found = 0
     records: dict[str, dict] = {}
     by_take: dict[tuple[str, str], pa.Table] = {}
     for (sid, tid), part in _group(labels).items():
@@ -244,17 +253,19 @@ def evaluate(sim: Path, work: Path) -> tuple[dict[str, Counts], dict[str, Counts
         t = {c: truth[c].to_numpy(zero_copy_only=False)[keep] for c in truth.column_names}
         t["locator_err_radii"] = _locator_error(work, key, truth, keep)
         off_eye += int((t["locator_err_radii"] > LOCATOR_MAX_RADII).sum())
+        not_found += int((~np.isfinite(t["locator_err_radii"]) & t["eye_in_frame"]).sum())
         record = records.setdefault(key[0], json.loads((sim / "truth" / key[0] / "truth.json").read_text()))
         good = t["locator_err_radii"] <= LOCATOR_GOOD_RADII
         for reason, (pos, neg) in truth_classes(t, tag_in_photo(record, key[1])).items():
             pred = np.array([reason in rs for rs in reasons], bool)
             counts[reason].add(pred, pos, neg)
             located[reason].add(pred, pos & good, neg & good)
-    return counts, located, unlabelled, labels.num_rows, off_eye
+    return counts, located, unlabelled, labels.num_rows, off_eye, not_found
 
 
 def _locator_error(work: Path, key: tuple[str, str], truth: pa.Table, keep: np.ndarray) -> np.ndarray:
-    """Distance of each ingested crop centre from the true iris centre, in true iris radii (0 if unknown)."""
+    """Distance of each ingested crop centre from the true iris centre, in true iris radii: inf where the
+    crop has no centre (the locator found no face or eye), 0 where the take has no crop shard."""
     path = work / "ingest" / "crops" / key[0] / f"{key[1]}.parquet"
     if not path.is_file():
         return np.zeros(int(keep.sum()))
@@ -264,7 +275,9 @@ def _locator_error(work: Path, key: tuple[str, str], truth: pa.Table, keep: np.n
     err = np.zeros(len(rows))
     for i, r in enumerate(rows):
         x, y = at.get((r["frame_index"], r["eye"]), (None, None))
-        if x is not None and y is not None and r["iris_radius_px"]:
+        if x is None or y is None:
+            err[i] = np.inf
+        elif r["iris_radius_px"]:
             err[i] = np.hypot(x - r["iris_x_px"], y - r["iris_y_px"]) / r["iris_radius_px"]
     return err
 
@@ -391,11 +404,11 @@ def main(argv: list[str] | None = None) -> int:
         root = args.keep or Path(tmp)
         for seed in args.seeds:
             sim, work, secs = simulate_and_label(seed, root, args)
-            counts, located, unlabelled, rows, off_eye = evaluate(sim, work)
+            counts, located, unlabelled, rows, off_eye, not_found = evaluate(sim, work)
             print_table(
                 f"seed {seed}: {rows} crops labelled, {unlabelled} truth rows without a label, {off_eye} crops "
-                f"centred > {LOCATOR_MAX_RADII} iris radii off the true iris (skipped but for eye_closed; "
-                f"{secs:.0f} s)",
+                f"centred > {LOCATOR_MAX_RADII} iris radii off the true iris or not found (skipped but for "
+                f"eye_closed where found; {not_found} eyes in frame not found; {secs:.0f} s)",
                 counts,
             )
             for total, part in ((pooled, counts), (pooled_located, located)):
