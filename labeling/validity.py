@@ -329,10 +329,10 @@ def score_crops(
     whole = area_rel >= SPLIT_SPOT_AREA_REL
     pieces = np.where(whole, np.nan, col["spot_hidden"])
     edge_cut = np.where(whole & (col["spot_hidden"] > PHONE_SPLIT_HIDDEN), np.nan, col["spot_edge_cut"])
-    # a spot at its usual size, of an eye whose spot is usually clear of the lid in the take, lies on the
-    # lid only as the locator drew the lid: its lid line cut through the spot (it read clean simulated 4K
-    # spots 0.34-0.67 on the lid, at 1.1-1.2 of their usual area); a lid over the spot all take long
-    # (the usual area itself cut) is still seen
+    # a spot at about its usual size, of an eye whose spot is usually clear of the lid in the take, lies on
+    # the lid only as the locator drew the lid through it (clean simulated spots read 0.31-0.67 on the lid
+    # at 0.74-1.2 of their usual area); a lid over the spot all take long (the usual area itself cut)
+    # still counts
     lid_clear = (area_rel >= LID_CLEAR_AREA_REL) & (col[TAKE_SPOT_LID] <= t["spot_occluded_max"])
     under_lid = np.where(lid_clear, np.nan, col["spot_under_lid"])
     s["spot_occluded"] = np.maximum.reduce(
