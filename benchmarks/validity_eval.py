@@ -46,18 +46,22 @@ simulator's own event rates (about 19 % of frames in an event, as in real takes)
 test's 1 event/s of each kind, under which half the eye-frames lie inside an event and the take-relative
 references (the take's median sharpness and usual spot) are least reliable. ``--subjects N`` simulates N subjects a seed, each with
 its own iris colour and height (one subject's iris can hide what another's shows). ``--keep DIR --reuse --set name=value`` relabels kept runs.
+``--errors N`` lists, per reason, the N take-eyes with the most false positives and negatives, with the
+truth's medians over those crops (hidden share, phone hole, openness, spot size, the locator's error)
+and what labelling said: where error analysis starts.
 """
 
 from __future__ import annotations
 
 import argparse
+import collections
 import contextlib
 import io
 import json
 import sys
 import tempfile
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -224,9 +228,26 @@ def simulate_and_label(seed: int, root: Path, args: argparse.Namespace) -> tuple
     return sim, work, time.perf_counter() - t0
 
 
-def evaluate(sim: Path, work: Path) -> tuple[dict[str, Counts], dict[str, Counts], int, int, int, int]:
+@dataclass
+class ErrorGroup:
+    """One take-eye's false positives or negatives of one reason (``--errors``): how many, and what the
+    truth and the labels said on those crops."""
+
+    count: int = 0
+    truth: dict[str, list[float]] = field(default_factory=lambda: collections.defaultdict(list))
+    labelled: collections.Counter = field(default_factory=collections.Counter)
+
+
+# truth columns summarised per error group (medians), and the locator's error
+ERROR_TRUTH = ("occluded_fraction", "phone_hole_fraction", "openness", "spot_area_px", "locator_err_radii")
+
+
+def evaluate(
+    sim: Path, work: Path, errors: dict[tuple[str, ...], ErrorGroup] | None = None
+) -> tuple[dict[str, Counts], dict[str, Counts], int, int, int, int]:
     """Counts per reason (all crops; crops within LOCATOR_GOOD_RADII only); truth rows without a label
-    row; label rows in all; crops off the true iris (not found included); eyes in frame not found."""
+    row; label rows in all; crops off the true iris (not found included); eyes in frame not found.
+    ``errors``, when given, collects the errors per (reason, "FP"/"FN", seed folder, take, eye)."""
     labels = read_labels(work, columns=["session_id", "take_id", "frame_index", "eye", "reasons"])
     counts = {r: Counts() for r in REASONS}
     located = {r: Counts() for r in REASONS}
@@ -260,7 +281,49 @@ def evaluate(sim: Path, work: Path) -> tuple[dict[str, Counts], dict[str, Counts
             pred = np.array([reason in rs for rs in reasons], bool)
             counts[reason].add(pred, pos, neg)
             located[reason].add(pred, pos & good, neg & good)
+            if errors is not None:
+                _collect_errors(errors, (reason, sim.name, key[1]), pred & neg, ~pred & pos, t, reasons)
     return counts, located, unlabelled, labels.num_rows, off_eye, not_found
+
+
+def _collect_errors(
+    errors: dict[tuple[str, ...], ErrorGroup],
+    where: tuple[str, str, str],
+    fp: np.ndarray,
+    fn: np.ndarray,
+    t: dict[str, np.ndarray],
+    reasons: list[set[str]],
+) -> None:
+    reason, seed, take = where
+    for kind, wrong in (("FP", fp), ("FN", fn)):
+        for eye in ("left", "right"):
+            rows = np.nonzero(wrong & (t["eye"] == eye))[0]
+            if not rows.size:
+                continue
+            group = errors.setdefault((reason, kind, seed, take, eye), ErrorGroup())
+            group.count += int(rows.size)
+            for c in ERROR_TRUTH:
+                group.truth[c].extend(float(v) for v in t[c][rows])
+            group.labelled.update(",".join(sorted(reasons[i])) or "valid" for i in rows)
+
+
+def print_errors(errors: dict[tuple[str, ...], ErrorGroup], top: int) -> None:
+    """The take-eyes with the most false positives and negatives per reason: where to look first."""
+    print(f"\nerrors: the {top} take-eyes with the most, per reason (truth medians over those crops)")
+    for reason in REASONS:
+        for kind in ("FP", "FN"):
+            groups = sorted(
+                ((k, g) for k, g in errors.items() if k[0] == reason and k[1] == kind),
+                key=lambda kg: -kg[1].count,
+            )
+            if not groups:
+                continue
+            total = sum(g.count for _, g in groups)
+            print(f"  {reason} {kind}: {total} in {len(groups)} take-eyes")
+            for (_, _, seed, take, eye), g in groups[:top]:
+                med = "  ".join(f"{c} {np.median(g.truth[c]):.2f}" for c in ERROR_TRUTH)
+                said = ", ".join(f"{r} x{n}" for r, n in g.labelled.most_common(2))
+                print(f"    {g.count:>5}  {seed} {take} {eye}: {med}; labelled {said}")
 
 
 def _locator_error(work: Path, key: tuple[str, str], truth: pa.Table, keep: np.ndarray) -> np.ndarray:
@@ -385,6 +448,13 @@ def main(argv: list[str] | None = None) -> int:
     add_session_args(p, seeds=[1, 2, 3])
     p.add_argument("--target", type=float, default=0.95)
     p.add_argument("--check", action="store_true", help="exit 1 when a reason is under the target")
+    p.add_argument(
+        "--errors",
+        type=int,
+        default=0,
+        metavar="N",
+        help="list the N take-eyes with the most false positives and negatives of each reason",
+    )
     args = p.parse_args(argv)
 
     print(
@@ -400,11 +470,12 @@ def main(argv: list[str] | None = None) -> int:
     )
     pooled = {r: Counts() for r in REASONS}
     pooled_located = {r: Counts() for r in REASONS}
+    errors: dict[tuple[str, ...], ErrorGroup] | None = {} if args.errors else None
     with tempfile.TemporaryDirectory(prefix="validity-eval-") as tmp:
         root = args.keep or Path(tmp)
         for seed in args.seeds:
             sim, work, secs = simulate_and_label(seed, root, args)
-            counts, located, unlabelled, rows, off_eye, not_found = evaluate(sim, work)
+            counts, located, unlabelled, rows, off_eye, not_found = evaluate(sim, work, errors)
             print_table(
                 f"seed {seed}: {rows} crops labelled, {unlabelled} truth rows without a label, {off_eye} crops "
                 f"centred > {LOCATOR_MAX_RADII} iris radii off the true iris or not found (skipped but for "
@@ -427,6 +498,8 @@ def main(argv: list[str] | None = None) -> int:
         if (c.tp + c.fn and c.recall < args.target) or (c.tp + c.fp and c.precision < args.target)
     ]
     print(f"\nreasons under {args.target}: {short or 'none'}")
+    if errors is not None:
+        print_errors(errors, args.errors)
     print(measure_cost())
     return 1 if args.check and short else 0
 
