@@ -475,11 +475,7 @@ def with_take_measures(crops: pa.Table, thresholds: Thresholds) -> pa.Table:
             if mine.sum() >= MIN_REFERENCE_CROPS:
                 share[eye == e] = present[mine].mean()
     if n and "sharpness" in crops.column_names:
-        sharpness = _column(crops, "sharpness", n)
-        for e in np.unique(eye):
-            mine = can_judge & (eye == e) & np.isfinite(sharpness)
-            if mine.sum() >= MIN_REFERENCE_CROPS:
-                sharp_take[eye == e] = np.median(sharpness[mine])
+        sharp_take = _per_eye_median(_column(crops, "sharpness", n), can_judge, eye)
     if n and "edge_steepness" in crops.column_names:
         steep = _steepness_matrix(crops.column("edge_steepness"), n)
         frame = np.asarray(crops.column("frame_index").to_numpy(zero_copy_only=False), np.int64)
@@ -504,11 +500,7 @@ def with_take_measures(crops: pa.Table, thresholds: Thresholds) -> pa.Table:
     area_rel, moved = _spot_area_rel(crops, thresholds, out, eye, can_judge)
     lid_take = np.full(n, np.nan)
     if n and "spot_under_lid" in crops.column_names:
-        lid = _column(crops, "spot_under_lid", n)
-        for e in np.unique(eye):
-            mine = can_judge & (eye == e) & np.isfinite(lid)
-            if mine.sum() >= MIN_REFERENCE_CROPS:
-                lid_take[eye == e] = np.median(lid[mine])
+        lid_take = _per_eye_median(_column(crops, "spot_under_lid", n), can_judge, eye)
     for name, values in (
         (TAKE_RELATIVE_SHARPNESS, out),
         (TAKE_SPOT_SHARE, share),
@@ -523,6 +515,17 @@ def with_take_measures(crops: pa.Table, thresholds: Thresholds) -> pa.Table:
             name, pa.array(values.astype(np.float32), type=pa.float32(), from_pandas=True)
         )
     return crops
+
+
+def _per_eye_median(values: np.ndarray, judged: np.ndarray, eye: np.ndarray) -> np.ndarray:
+    """Each row's eye's median of ``values`` over its judged rows with a value (NaN for an eye with fewer
+    than MIN_REFERENCE_CROPS of them)."""
+    out = np.full(len(values), np.nan)
+    for e in np.unique(eye):
+        mine = judged & (eye == e) & np.isfinite(values)
+        if mine.sum() >= MIN_REFERENCE_CROPS:
+            out[eye == e] = np.median(values[mine])
+    return out
 
 
 def _spot_area_rel(
