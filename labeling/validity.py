@@ -95,6 +95,14 @@ TAKE_SPOT_AREA = "spot_area_rel"
 TAKE_SHARPNESS = "sharpness_take"
 TAKE_SPOT_MOVED = "spot_moved_radii"
 TAKE_SPOT_LID = "spot_lid_take"
+TAKE_DERIVED_COLUMNS = (
+    TAKE_RELATIVE_SHARPNESS,
+    TAKE_SPOT_SHARE,
+    TAKE_SPOT_AREA,
+    TAKE_SHARPNESS,
+    TAKE_SPOT_MOVED,
+    TAKE_SPOT_LID,
+)
 # The spot's place on the cornea is fixed by the take's pose and field, and the subject looks at the phone
 # throughout: a "spot" this far (limbus radii) from where the eye's spot usually lies in the take is a
 # bright patch of iris, sclera or lid the search found because something hides the spot (simulated clean
@@ -138,12 +146,7 @@ MEASUREMENT_COLUMNS = (
     "spot_under_lid",
     "spot_edge_cut",
     "spot_hidden",
-    TAKE_RELATIVE_SHARPNESS,
-    TAKE_SPOT_SHARE,
-    TAKE_SPOT_AREA,
-    TAKE_SHARPNESS,
-    TAKE_SPOT_MOVED,
-    TAKE_SPOT_LID,
+    *TAKE_DERIVED_COLUMNS,
 )
 
 
@@ -391,20 +394,7 @@ def score_crops(
 # What labelling reads from a crop shard: the measurements and what with_take_measures derives from.
 SHARD_COLUMNS = tuple(
     dict.fromkeys(
-        [
-            c
-            for c in MEASUREMENT_COLUMNS
-            if c
-            not in (
-                TAKE_RELATIVE_SHARPNESS,
-                TAKE_SPOT_SHARE,
-                TAKE_SPOT_AREA,
-                TAKE_SHARPNESS,
-                TAKE_SPOT_MOVED,
-                TAKE_SPOT_LID,
-            )
-        ]
-        + list(TAKE_MEASURE_COLUMNS)
+        [c for c in MEASUREMENT_COLUMNS if c not in TAKE_DERIVED_COLUMNS] + list(TAKE_MEASURE_COLUMNS)
     )
 )
 
