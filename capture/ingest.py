@@ -36,7 +36,7 @@ from protocols import PlannedTake, Protocol, atomic_path, load_protocol
 
 log = logging.getLogger(__name__)
 
-INGEST_VERSION = "2"  # 2: iris_fitted
+INGEST_VERSION = "3"  # 2: iris_fitted; 3: a narrowed eye re-detects (eyes.TRACK_MIN_OPENNESS)
 FINGERPRINT_KEY = b"ciskit.source_fingerprint"
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
@@ -9,7 +10,7 @@ import numpy as np
 import pytest
 
 from capture.decode import iter_frames
-from capture.eyes import EyeFinder, FaceLocator, pairwise_sum
+from capture.eyes import TRACK_MIN_OPENNESS, EyeFinder, FaceLocator, pairwise_sum
 from capture.measure import _percentiles, percentiles_linear
 from capture.records import LocatorError
 from tests.capture.ingest_media import encode_video, face_scene, load_face, moving_frames, shift_of
@@ -94,6 +95,32 @@ def test_tracking_follows_known_motion_as_well_as_detecting(moving_video: Path, 
     err_detected = np.abs((detected - detected[0]) - (truth - truth[0])).max() / iod * 100
     assert err_tracked < 1.0
     assert err_tracked <= err_detected + 0.25  # tracking is at least as accurate as detecting every frame
+
+
+class _NarrowedFirst:
+    """The real locator, whose first ``calls`` detections see both eyes narrowed (a blink reopening)."""
+
+    def __init__(self, locator: FaceLocator, calls: int):
+        self.locator, self.calls = locator, calls
+
+    def detect(self, rgb: np.ndarray, full_size: tuple[int, int] | None = None):
+        found = self.locator.detect(rgb, full_size)
+        if self.calls > 0:
+            self.calls -= 1
+            found = replace(found, eyes={k: replace(e, openness=0.2) for k, e in found.eyes.items()})
+        return found
+
+
+def test_a_narrowed_eye_is_detected_again_not_tracked(moving_video: Path, locator: FaceLocator) -> None:
+    # a tracked frame carries the last detection's openness: after a detection that saw the lids moving
+    # (a blink), the next frame must be detected again, or it would read as closed while it has reopened
+    finder = EyeFinder(_NarrowedFirst(locator, calls=3), every_n=30)  # type: ignore[arg-type]
+    frames = [finder.locate(frame) for frame in iter_frames(moving_video)]
+    detected = [f.detected for f in frames]
+    assert detected[:5] == [True, True, True, True, False]  # the 4th detection sees them open: tracking
+    assert [round(f.eyes["left"].openness, 2) for f in frames[:3]] == [0.2, 0.2, 0.2]
+    assert min(f.eyes["left"].openness for f in frames[3:]) > TRACK_MIN_OPENNESS
+    assert finder.stats.tracked > 0.6 * finder.stats.frames
 
 
 def test_rotated_video_gives_display_coordinates(
