@@ -45,7 +45,10 @@ from labeling.schema import REASONS
 # 11: a spot far from its eye's usual place is spot_missing too (what was found is not the spot)
 # 12: a spot at LID_CLEAR_AREA_REL of its usual size or more is not under the lid where the eye's spot is
 #     usually clear of it (spot_lid_take)
-SCORING_VERSION = 12
+# 13: an eye on a blink's edge does not speak for its frame's sharpness (BLINK_EDGE_S); a frame no eye
+#     speaks for is not judged against the floor in a usually sharp take
+# 14: a well resolved spot is occluded under a higher share of its usual area (RESOLVED_SPOT_PX)
+SCORING_VERSION = 14
 
 # Which thresholds feed each reason (names are protocols.loader.VALIDITY_KEYS); calibration fits these.
 REASON_THRESHOLDS: dict[str, tuple[str, ...]] = {
@@ -95,6 +98,7 @@ TAKE_SPOT_AREA = "spot_area_rel"
 TAKE_SHARPNESS = "sharpness_take"
 TAKE_SPOT_MOVED = "spot_moved_radii"
 TAKE_SPOT_LID = "spot_lid_take"
+TAKE_SPOT_USUAL = "spot_usual_px"
 TAKE_DERIVED_COLUMNS = (
     TAKE_RELATIVE_SHARPNESS,
     TAKE_SPOT_SHARE,
@@ -102,6 +106,7 @@ TAKE_DERIVED_COLUMNS = (
     TAKE_SHARPNESS,
     TAKE_SPOT_MOVED,
     TAKE_SPOT_LID,
+    TAKE_SPOT_USUAL,
 )
 # The spot's place on the cornea is fixed by the take's pose and field, and the subject looks at the phone
 # throughout: a "spot" this far (limbus radii) from where the eye's spot usually lies in the take is a
@@ -127,6 +132,14 @@ PHONE_SPLIT_HIDDEN = 0.7
 # A spot this close to its eye's usual area (spot_area_rel), of an eye whose spot is usually clear of the lid
 # in the take (spot_lid_take), is not under the lid: the locator drew the lid through it
 LID_CLEAR_AREA_REL = 0.7
+# An eye whose usual spot (spot_usual_px) covers at least this many frame pixels keeps its clean spots'
+# area within a few per cent, and a spot under spot_area_rel_min + RESOLVED_SPOT_AREA_REL_MARGIN of it is
+# occluded: simulated clean spots of 30 frame px and more read under 0.6 of the usual on 1 crop of 17,826
+# at 4K and 1080p (seeds 111-120), while spots 35-45 % hidden kept 0.5-0.6 of it (25 of 39 spot_occluded misses at 4K). A
+# smaller spot moves by whole pixels, and the phone's reflection can cut it into pieces of which the
+# search keeps one: clean 1080p spots of 25-30 px read 0.52-0.58 on one take-eye for whole gaze periods.
+RESOLVED_SPOT_PX = 40.0
+RESOLVED_SPOT_AREA_REL_MARGIN = 0.1
 # Thresholds that shape the derived measures but are not compared with a measurement of their own.
 DERIVATION_THRESHOLDS = ("blur_openness_min", "blur_openness_rel_min", "motion_blur_max")
 
@@ -266,7 +279,7 @@ def _max_score(m: np.ndarray, t: float) -> np.ndarray:
     return np.where(np.isnan(m), 0.0, m / (m + t))
 
 
-def _min_score(m: np.ndarray, t: float) -> np.ndarray:
+def _min_score(m: np.ndarray, t: float | np.ndarray) -> np.ndarray:
     """Too little is bad: 0.5 at the threshold, 1 at zero; NaN (not measured) scores 0."""
     m = np.clip(m, 0.0, None)
     return np.where(np.isnan(m), 0.0, t / (m + t))
@@ -303,7 +316,11 @@ def score_crops(
     # take whose eye is usually above the floor, a frame the take-relative measure finds as sharp as usual
     # is not blurred: its low absolute sharpness is that eye's content (a lock of hair over the iris, a
     # narrowed eye), not a blur of the frame.
-    sharp_take = (rel >= t["sharpness_rel_min"]) & (col[TAKE_SHARPNESS] >= t["sharpness_min"])
+    # A frame on which no eye speaks (rel null: both narrowed, a blink on its way) shows too few edges of its
+    # own for the floor as well: in a usually sharp take it is not judged (simulated narrowing eyes of sharp
+    # 1080p takes read under sharpness_min: 9 of 40 motion_blur false positives on seeds 111-120).
+    usually_sharp = col[TAKE_SHARPNESS] >= t["sharpness_min"]
+    sharp_take = usually_sharp & ~(rel < t["sharpness_rel_min"])
     floor = np.where(sharp_take, np.nan, col["sharpness"])
     s["motion_blur"] = np.maximum.reduce(
         [
@@ -345,12 +362,19 @@ def score_crops(
             _max_score(pieces, t["spot_hidden_max"]),
         ]
     )
-    s["spot_occluded"] = np.maximum(s["spot_occluded"], _min_score(area_rel, t["spot_area_rel_min"]))
+    # a spot the frame resolves well keeps its area to within a few per cent where nothing hides it, so a
+    # smaller share of it hidden already shows (RESOLVED_SPOT_PX)
+    area_rel_min = np.where(
+        col[TAKE_SPOT_USUAL] >= RESOLVED_SPOT_PX,
+        t["spot_area_rel_min"] + RESOLVED_SPOT_AREA_REL_MARGIN,
+        t["spot_area_rel_min"],
+    )
+    s["spot_occluded"] = np.maximum(s["spot_occluded"], _min_score(area_rel, area_rel_min))
     f["spot_occluded"] = (
         (under_lid > t["spot_occluded_max"])
         | (edge_cut > t["spot_edge_cut_max"])
         | (pieces > t["spot_hidden_max"])
-        | (area_rel < t["spot_area_rel_min"])
+        | (area_rel < area_rel_min)
     )
     # a spot this eye shows on most of the take's open crops cannot vanish by itself (pose and field are
     # fixed over a take): where it is missing, something hides it or it left the cornea
@@ -405,18 +429,26 @@ MIN_REFERENCE_CROPS = 10
 # they look (simulated gaze periods of 0.8 s read 0.74 of the take's median, all "blurred"), while a blur
 # lasts 0.07-0.25 s, a small part of a 1 s window
 REFERENCE_WINDOW_S = 0.5
+# An eye this close in time (s) to one of its own crops too narrow to judge is on a blink's edge: its lids
+# are moving and MediaPipe's lag behind them (simulated reopening eyes read 0.43-0.55 open where the truth
+# has 0.49-0.63), so it shows fewer of its edges than the eye open (0.55-0.75 of its reference, which read
+# as blurred on 12 of 14 motion_blur false positives on 4K seeds 111-120): it does not speak for the frame
+BLINK_EDGE_S = 0.04
 
 
 def with_take_measures(crops: pa.Table, thresholds: Thresholds) -> pa.Table:
     """``crops`` (one take's rows) with the derived columns ``sharpness_rel``, ``spot_share``,
-    ``spot_area_rel``, ``sharpness_take``, ``spot_moved_radii`` and ``spot_lid_take`` appended (float32,
-    null where not judged; ``spot_moved_radii``: see :data:`SPOT_MOVED_RADII`; ``spot_lid_take``: the
-    eye's median ``spot_under_lid`` over its judged crops, see :data:`LID_CLEAR_AREA_REL`).
+    ``spot_area_rel``, ``sharpness_take``, ``spot_moved_radii``, ``spot_lid_take`` and ``spot_usual_px``
+    appended (float32, null where not judged; ``spot_moved_radii``: see :data:`SPOT_MOVED_RADII`;
+    ``spot_lid_take``: the eye's median ``spot_under_lid`` over its judged crops, see
+    :data:`LID_CLEAR_AREA_REL`; ``spot_usual_px``: the eye's usual spot area in frame pixels, the one
+    ``spot_area_rel`` divides by, see :data:`RESOLVED_SPOT_PX`).
 
     ``sharpness_take``: the eye's median ``sharpness`` over its judged crops in the take (null with fewer
-    than MIN_REFERENCE_CROPS). Where it is at least ``sharpness_min`` the take is usually sharp, and the
-    absolute floor ``sharpness_min`` does not flag a crop whose frame ``sharpness_rel`` finds as sharp as
-    usual (:func:`score_crops`): the floor is for takes blurred throughout.
+    than MIN_REFERENCE_CROPS, and where the eye has no take-relative reference: no ``edge_steepness``).
+    Where it is at least ``sharpness_min`` the take is usually sharp, and the absolute floor
+    ``sharpness_min`` does not flag a crop whose frame ``sharpness_rel`` finds as sharp as usual, nor one
+    on a frame no eye speaks for (:func:`score_crops`): the floor is for takes blurred throughout.
 
     ``spot_share``: the share of this eye's judged crops (see below) in the take that show a spot; where
     it is over USUAL_SPOT_SHARE, a crop of that eye without a spot is ``spot_occluded`` as well as
@@ -466,6 +498,7 @@ def with_take_measures(crops: pa.Table, thresholds: Thresholds) -> pa.Table:
                 share[eye == e] = present[mine].mean()
     if n and "sharpness" in crops.column_names:
         sharp_take = _per_eye_median(_column(crops, "sharpness", n), can_judge, eye)
+    has_reference = np.zeros(n, bool)
     if n and "edge_steepness" in crops.column_names:
         steep = _steepness_matrix(crops.column("edge_steepness"), n)
         frame = np.asarray(crops.column("frame_index").to_numpy(zero_copy_only=False), np.int64)
@@ -475,11 +508,12 @@ def with_take_measures(crops: pa.Table, thresholds: Thresholds) -> pa.Table:
         for e in np.unique(eye):
             mine = judged & (eye == e)
             if mine.sum() >= MIN_REFERENCE_CROPS:
+                has_reference[eye == e] = True
                 ref = _local_reference(steep, mine, frame, when)
                 # an eye narrower than it usually is in the take (a blink on its way, a lowered lid) shows
                 # fewer of its edges: it does not speak for the frame's sharpness
                 usual = (eye == e) & (open_ >= thresholds["blur_openness_rel_min"] * np.median(open_[mine]))
-                speaks = mine & usual
+                speaks = mine & usual & ~_near_narrow(open_, when, eye == e, thresholds["blur_openness_min"])
                 logs[speaks] = np.log(steep[speaks] / ref[speaks])
         frames, inverse = np.unique(frame, return_inverse=True)
         have = np.isfinite(logs[:, 0])
@@ -487,7 +521,9 @@ def with_take_measures(crops: pa.Table, thresholds: Thresholds) -> pa.Table:
         np.maximum.at(per_frame, inverse[have], logs[have])
         per_frame[~np.isfinite(per_frame)] = np.nan
         out = np.exp(per_frame.min(axis=1))[inverse]
-    area_rel, moved = _spot_area_rel(crops, thresholds, out, eye, can_judge)
+    # "usually sharp" lets the floor yield to the take-relative measure: an eye without one keeps the floor
+    sharp_take[~has_reference] = np.nan
+    area_rel, moved, usual = _spot_area_rel(crops, thresholds, out, eye, can_judge)
     lid_take = np.full(n, np.nan)
     if n and "spot_under_lid" in crops.column_names:
         lid_take = _per_eye_median(_column(crops, "spot_under_lid", n), can_judge, eye)
@@ -498,6 +534,7 @@ def with_take_measures(crops: pa.Table, thresholds: Thresholds) -> pa.Table:
         (TAKE_SHARPNESS, sharp_take),
         (TAKE_SPOT_MOVED, moved),
         (TAKE_SPOT_LID, lid_take),
+        (TAKE_SPOT_USUAL, usual),
     ):
         if name in crops.column_names:
             crops = crops.drop_columns([name])
@@ -505,6 +542,20 @@ def with_take_measures(crops: pa.Table, thresholds: Thresholds) -> pa.Table:
             name, pa.array(values.astype(np.float32), type=pa.float32(), from_pandas=True)
         )
     return crops
+
+
+def _near_narrow(openness: np.ndarray, when: np.ndarray, mine: np.ndarray, narrow: float) -> np.ndarray:
+    """Rows of ``mine`` within BLINK_EDGE_S of a row of ``mine`` under ``narrow`` open (that row included)."""
+    out = np.zeros(len(openness), bool)
+    times = np.sort(when[mine & (openness < narrow)])
+    if not times.size:
+        return out
+    t = when[mine]
+    i = np.searchsorted(times, t)
+    before = np.abs(t - times[np.clip(i - 1, 0, times.size - 1)])
+    after = np.abs(times[np.clip(i, 0, times.size - 1)] - t)
+    out[mine] = np.minimum(before, after) <= BLINK_EDGE_S
+    return out
 
 
 def _per_eye_median(values: np.ndarray, judged: np.ndarray, eye: np.ndarray) -> np.ndarray:
@@ -520,16 +571,18 @@ def _per_eye_median(values: np.ndarray, judged: np.ndarray, eye: np.ndarray) -> 
 
 def _spot_area_rel(
     crops: pa.Table, thresholds: Thresholds, sharpness_rel: np.ndarray, eye: np.ndarray, can_judge: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """Each crop's spot area over its eye's usual spot area in the take, and its spot's distance from
-    where the eye's spot usually lies (limbus radii), see :func:`with_take_measures`; ``eye`` and
-    ``can_judge`` (in frame, open enough) are that function's, per crop."""
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Each crop's spot area over its eye's usual spot area in the take, its spot's distance from
+    where the eye's spot usually lies (limbus radii), and that usual area (frame pixels), see
+    :func:`with_take_measures`; ``eye`` and ``can_judge`` (in frame, open enough) are that function's, per
+    crop."""
     n = crops.num_rows
     out = np.full(n, np.nan)
     moved = np.full(n, np.nan)
+    usual_px = np.full(n, np.nan)
     need = ("spot_present", "spot_area_px", "iris_radius_px", "crop_px", "spot_cx_px", "spot_cy_px")
     if not n or any(c not in crops.column_names for c in need):
-        return out, moved
+        return out, moved, usual_px
     from capture import CROP_IRIS_RADII
 
     # in frame pixels: the crop's scale follows the locator's iris radius, which wavers from frame to
@@ -554,7 +607,8 @@ def _spot_area_rel(
         if mine.sum() >= MIN_REFERENCE_CROPS:
             usual = float(np.percentile(area[mine], USUAL_SPOT_AREA_PCT))
             out[here] = area[here] / usual
-    return out, moved
+            usual_px[eye == e] = usual
+    return out, moved, usual_px
 
 
 def _local_reference(steep: np.ndarray, mine: np.ndarray, frame: np.ndarray, when: np.ndarray) -> np.ndarray:

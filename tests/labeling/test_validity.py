@@ -8,7 +8,7 @@ import pytest
 
 from capture.records import CROP_SCHEMA
 from labeling import REASONS, LabelingError, parse_overrides, score_crops, thresholds_from_protocol
-from labeling.validity import MASKS, with_take_measures
+from labeling.validity import MASKS, RESOLVED_SPOT_PX, with_take_measures
 from protocols import load_protocol
 from tests.labeling.conftest import GOOD, crop_rows
 
@@ -170,6 +170,36 @@ def test_a_blink_on_its_way_does_not_pass_for_a_blur():
     )
 
 
+def test_an_eye_reopening_from_a_blink_does_not_pass_for_a_blur():
+    # frames 14-16 closed (a blink); on frame 17 both eyes read almost their usual opening (MediaPipe's lids
+    # lag behind the real ones) but show fewer edges of their own: a blink's edge, not a shake. Frame 30 is a
+    # real shake. Frame 22: both eyes narrowed below blur_openness_min (nobody speaks for the frame), their
+    # edges under the absolute floor in a take that is sharp otherwise: not judged, not "blurred"
+    rows = _blurred_take(blurred=(30,))
+    for r in rows:
+        f = r["frame_index"]
+        r["openness"] = 0.6
+        if f in (14, 15, 16):
+            r["openness"] = 0.1
+        if f == 17:
+            r["openness"] = 0.55  # over 0.85 x the take's 0.6: without the blink's edge this eye speaks
+            r["edge_steepness"] = [v * 0.65 for v in r["edge_steepness"]]
+            r["sharpness"] = min(r["edge_steepness"])
+        if f == 22:
+            r["openness"] = 0.4
+            r["edge_steepness"] = [1.2, 1.3, 1.2, 1.4]
+            r["sharpness"] = 1.2
+    table = with_take_measures(_take(rows), THR)
+    frames = table["frame_index"].to_numpy()
+    rel = table["sharpness_rel"].to_numpy(zero_copy_only=False)
+    assert np.isnan(rel[np.isin(frames, (17, 22))]).all()
+    flags = score_crops(table, THR).flags[:, REASONS.index("motion_blur")]
+    assert flags[frames == 30].all()
+    assert not flags[frames != 30].any()
+    # a frame a blink's edge away from the closed ones speaks again
+    assert np.isfinite(rel[frames == 19]).all() and rel[frames == 19].min() > THR["sharpness_rel_min"]
+
+
 def test_take_measures_need_a_reference():
     few = with_take_measures(_take(_blurred_take(frames=4)), THR)  # 4 crops per eye: no reference
     assert np.isnan(few["sharpness_rel"].to_numpy(zero_copy_only=False)).all()
@@ -228,6 +258,34 @@ def test_a_spot_much_smaller_than_the_take_shows_it_is_occluded():
     # without enough crops of an eye there is no usual size, and nothing is judged against one
     few = with_take_measures(_take(rows[:12]), THR)
     assert few["spot_area_rel"].null_count == few.num_rows
+
+
+def test_a_well_resolved_spot_shows_a_smaller_occlusion():
+    # both eyes lose 45 % of their spot on frames 5-8 (a strand; one piece left). The left eye's spot covers
+    # ~48 frame pixels (200 crop px at 64 px for 2.6 x 12 px), whose clean area holds to a few per cent:
+    # occluded. The right eye's covers ~14, whose area moves by whole pixels: not judged on that share
+    rows = [{"frame_index": f, "eye": e} for f in range(30) for e in ("left", "right")]
+    for r in rows:
+        big = r["eye"] == "left"
+        r["spot_area_px"] = (200.0 if big else 60.0) * (0.55 if r["frame_index"] in (5, 6, 7, 8) else 1.0)
+    table = with_take_measures(_take(rows), THR)
+    usual = table["spot_usual_px"].to_numpy(zero_copy_only=False)
+    left = np.array(table["eye"].to_pylist()) == "left"
+    frames = table["frame_index"].to_numpy()
+    assert np.allclose(usual[left], 200 * (2.6 * 12 / 64) ** 2) and np.allclose(
+        usual[~left], 60 * (2.6 * 12 / 64) ** 2
+    )
+    assert usual[left].min() >= RESOLVED_SPOT_PX > usual[~left].max()
+    v = score_crops(table, THR)
+    cut = left & np.isin(frames, (5, 6, 7, 8))
+    assert all(v.reasons_of(i) == ["spot_occluded"] for i in np.nonzero(cut)[0])
+    assert v.valid[~cut].all()
+    # a share under spot_area_rel_min itself is occluded whatever the spot's size
+    for r in rows:
+        if r["eye"] == "right" and r["frame_index"] in (5, 6, 7, 8):
+            r["spot_area_px"] = 60.0 * 0.4
+    v = score_crops(with_take_measures(_take(rows), THR), THR)
+    assert not v.valid[~left & np.isin(frames, (5, 6, 7, 8))].any()
 
 
 def test_the_sharpness_floor_yields_to_a_sharp_take_but_catches_a_take_blurred_throughout():
