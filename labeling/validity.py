@@ -48,7 +48,8 @@ from labeling.schema import REASONS
 # 13: an eye on a blink's edge does not speak for its frame's sharpness (BLINK_EDGE_S); a frame no eye
 #     speaks for is not judged against the floor in a usually sharp take
 # 14: a well resolved spot is occluded under a higher share of its usual area (RESOLVED_SPOT_PX)
-SCORING_VERSION = 14
+# 15: RESOLVED_SPOT_PX 40 -> 50
+SCORING_VERSION = 15
 
 # Which thresholds feed each reason (names are protocols.loader.VALIDITY_KEYS); calibration fits these.
 REASON_THRESHOLDS: dict[str, tuple[str, ...]] = {
@@ -134,11 +135,14 @@ PHONE_SPLIT_HIDDEN = 0.7
 LID_CLEAR_AREA_REL = 0.7
 # An eye whose usual spot (spot_usual_px) covers at least this many frame pixels keeps its clean spots'
 # area within a few per cent, and a spot under spot_area_rel_min + RESOLVED_SPOT_AREA_REL_MARGIN of it is
-# occluded: simulated clean spots of 30 frame px and more read under 0.6 of the usual on 1 crop of 17,826
-# at 4K and 1080p (seeds 111-120), while spots 35-45 % hidden kept 0.5-0.6 of it (25 of 39 spot_occluded misses at 4K). A
-# smaller spot moves by whole pixels, and the phone's reflection can cut it into pieces of which the
-# search keeps one: clean 1080p spots of 25-30 px read 0.52-0.58 on one take-eye for whole gaze periods.
-RESOLVED_SPOT_PX = 40.0
+# occluded: on simulated seeds 111-120 (4K, 1080p) and the paper protocol's 131-135, 1 clean spot of 50
+# frame px and more in 25,616 read under 0.6 of the usual, while spots 35-45 % hidden kept
+# 0.5-0.6 of it (25 of the 39 spot_occluded misses at 4K). A smaller spot moves by whole pixels, and the
+# phone's reflection can cut it into pieces of which the search keeps one: clean 1080p spots of 25-30 px
+# read 0.52-0.58 on one take-eye for whole gaze periods, and the paper protocol's 43-45 px ones down to
+# 0.51 (chosen at 40 on seeds 111-120, whose 756 clean 1080p crops of 40-60 px all kept 0.6; moved to 50
+# on the paper protocol's 8 false positives at 43-45 px).
+RESOLVED_SPOT_PX = 50.0
 RESOLVED_SPOT_AREA_REL_MARGIN = 0.1
 # Thresholds that shape the derived measures but are not compared with a measurement of their own.
 DERIVATION_THRESHOLDS = ("blur_openness_min", "blur_openness_rel_min", "motion_blur_max")

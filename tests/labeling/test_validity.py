@@ -262,17 +262,17 @@ def test_a_spot_much_smaller_than_the_take_shows_it_is_occluded():
 
 def test_a_well_resolved_spot_shows_a_smaller_occlusion():
     # both eyes lose 45 % of their spot on frames 5-8 (a strand; one piece left). The left eye's spot covers
-    # ~48 frame pixels (200 crop px at 64 px for 2.6 x 12 px), whose clean area holds to a few per cent:
+    # ~57 frame pixels (240 crop px at 64 px for 2.6 x 12 px), whose clean area holds to a few per cent:
     # occluded. The right eye's covers ~14, whose area moves by whole pixels: not judged on that share
     rows = [{"frame_index": f, "eye": e} for f in range(30) for e in ("left", "right")]
     for r in rows:
         big = r["eye"] == "left"
-        r["spot_area_px"] = (200.0 if big else 60.0) * (0.55 if r["frame_index"] in (5, 6, 7, 8) else 1.0)
+        r["spot_area_px"] = (240.0 if big else 60.0) * (0.55 if r["frame_index"] in (5, 6, 7, 8) else 1.0)
     table = with_take_measures(_take(rows), THR)
     usual = table["spot_usual_px"].to_numpy(zero_copy_only=False)
     left = np.array(table["eye"].to_pylist()) == "left"
     frames = table["frame_index"].to_numpy()
-    assert np.allclose(usual[left], 200 * (2.6 * 12 / 64) ** 2) and np.allclose(
+    assert np.allclose(usual[left], 240 * (2.6 * 12 / 64) ** 2) and np.allclose(
         usual[~left], 60 * (2.6 * 12 / 64) ** 2
     )
     assert usual[left].min() >= RESOLVED_SPOT_PX > usual[~left].max()
