@@ -51,6 +51,11 @@ RADIUS_MEDIAN_OF = 5  # the crop radius is the median of an eye's last few detec
 # 0.57-0.63 open, which labelling read as closed (19 of 19 eye_closed false positives on 4K seeds 111-120);
 # open eyes there read 0.47-0.67 on detections (units: lid gap over the iris diameter).
 TRACK_MIN_OPENNESS = 0.4
+# ... and so does an eye whose openness moved by more than this between two detections a frame or two apart:
+# its lids are still opening (MediaPipe's lag the real ones, so a reopening eye passes TRACK_MIN_OPENNESS
+# while its lids are still low, and a tracked stretch of 30 frames carried those lids over the iris:
+# the spot search then read the iris under the real lid as spot, 2.7 x its size, on a 4K take)
+TRACK_LIDS_MOVING = 0.04
 
 # MediaPipe's 478-point topology: (iris centre, iris ring, upper lid, lower lid) per eye. The subject's
 # right eye is on the image's left in an unmirrored picture: 468-472 / 33-133; the left is 473-477 / 362-263.
@@ -654,6 +659,8 @@ class EyeFinder:
         self.trackers: dict[str, IrisTracker] = {}
         self.radii: dict[str, list[float]] = {e: [] for e in EYES}
         self.stats = FinderStats()
+        self.lids_moving = False
+        self._last_detection: tuple[int, dict[str, float]] | None = None  # (frame count, openness per eye)
 
     def locate(self, frame: DecodedFrame) -> FrameEyes:
         """Both eyes of the next frame of the take (frames must come in order)."""
@@ -667,8 +674,8 @@ class EyeFinder:
         weak = predicted is None or any(
             e.track_score is None or e.track_score < TRACK_MIN_SCORE for e in predicted.eyes.values()
         )
-        narrowed = self.state is not None and any(
-            e.openness < TRACK_MIN_OPENNESS for e in self.state.eyes.values()
+        narrowed = self.lids_moving or (
+            self.state is not None and any(e.openness < TRACK_MIN_OPENNESS for e in self.state.eyes.values())
         )
         # a weak match re-detects on every frame of it: a tracked frame carries the last detection's lids,
         # openness and blink score, so tracking through a blink would hide it (eye_closed recall fell from
@@ -682,6 +689,7 @@ class EyeFinder:
             self.stats.redetect_weak += 1
         found = self._refine(frame, self.locator.detect(small_copy(frame), orient.display_size))
         self.stats.detections += 1
+        self._note_lids(found)
         self.since = 0
         tracking_held = predicted is not None and not weak
         if found.face_found and tracking_held:
@@ -702,6 +710,17 @@ class EyeFinder:
             }
         self.trackers = fresh
         return found
+
+    def _note_lids(self, found: FrameEyes) -> None:
+        """Whether the lids moved since the last detection, if that was a frame or two ago."""
+        now = {name: eye.openness for name, eye in found.eyes.items()}
+        last = self._last_detection
+        self.lids_moving = (
+            last is not None
+            and self.stats.frames - last[0] <= 2
+            and any(abs(now[k] - last[1][k]) > TRACK_LIDS_MOVING for k in now.keys() & last[1].keys())
+        )
+        self._last_detection = (self.stats.frames, now)
 
     def _refine(self, frame: DecodedFrame, found: FrameEyes) -> FrameEyes:
         """Limbus fit at full resolution where the iris is big enough; radius as a running median.

@@ -36,7 +36,8 @@ from protocols import PlannedTake, Protocol, atomic_path, load_protocol
 
 log = logging.getLogger(__name__)
 
-INGEST_VERSION = "3"  # 2: iris_fitted; 3: a narrowed eye re-detects (eyes.TRACK_MIN_OPENNESS)
+INGEST_VERSION = "4"  # 2: iris_fitted; 3: a narrowed eye re-detects (eyes.TRACK_MIN_OPENNESS);
+# 4: so do lids still moving (eyes.TRACK_LIDS_MOVING)
 FINGERPRINT_KEY = b"ciskit.source_fingerprint"
 
 

@@ -112,12 +112,14 @@ class _NarrowedFirst:
 
 
 def test_a_narrowed_eye_is_detected_again_not_tracked(moving_video: Path, locator: FaceLocator) -> None:
-    # a tracked frame carries the last detection's openness: after a detection that saw the lids moving
-    # (a blink), the next frame must be detected again, or it would read as closed while it has reopened
+    # a tracked frame carries the last detection's openness and lids: after a detection that saw an eye
+    # narrowed (a blink), the next frame must be detected again, or it would read as closed while it has
+    # reopened; and again while the lids still move from one detection to the next
     finder = EyeFinder(_NarrowedFirst(locator, calls=3), every_n=30)  # type: ignore[arg-type]
     frames = [finder.locate(frame) for frame in iter_frames(moving_video)]
     detected = [f.detected for f in frames]
-    assert detected[:5] == [True, True, True, True, False]  # the 4th detection sees them open: tracking
+    # the 4th detection sees them open, the lids having moved since the 3rd: once more, then tracking
+    assert detected[:6] == [True, True, True, True, True, False]
     assert [round(f.eyes["left"].openness, 2) for f in frames[:3]] == [0.2, 0.2, 0.2]
     assert min(f.eyes["left"].openness for f in frames[3:]) > TRACK_MIN_OPENNESS
     assert finder.stats.tracked > 0.6 * finder.stats.frames
