@@ -659,7 +659,8 @@ class EyeFinder:
         self.trackers: dict[str, IrisTracker] = {}
         self.radii: dict[str, list[float]] = {e: [] for e in EYES}
         self.stats = FinderStats()
-        self.lids_moving = False
+        # set at each detection: the next frame is detected too (TRACK_MIN_OPENNESS, TRACK_LIDS_MOVING)
+        self._lids_unsettled = False
         self._last_detection: tuple[int, dict[str, float]] | None = None  # (frame count, openness per eye)
 
     def locate(self, frame: DecodedFrame) -> FrameEyes:
@@ -674,18 +675,15 @@ class EyeFinder:
         weak = predicted is None or any(
             e.track_score is None or e.track_score < TRACK_MIN_SCORE for e in predicted.eyes.values()
         )
-        lids_unsettled = self.lids_moving or (
-            self.state is not None and any(e.openness < TRACK_MIN_OPENNESS for e in self.state.eyes.values())
-        )
         # a weak match re-detects on every frame of it: a tracked frame carries the last detection's lids,
         # openness and blink score, so tracking through a blink would hide it (eye_closed recall fell from
         # 1.0 to 0.8 when weak matches re-detected only every third frame)
-        if not due and not weak and not lids_unsettled and predicted is not None:
+        if not due and not weak and not self._lids_unsettled and predicted is not None:
             self.since += 1
             self.stats.tracked += 1
             self.state = predicted
             return predicted
-        if (weak or lids_unsettled) and not due and self.state is not None and self.state.face_found:
+        if (weak or self._lids_unsettled) and not due and self.state is not None and self.state.face_found:
             self.stats.redetect_weak += 1
         found = self._refine(frame, self.locator.detect(small_copy(frame), orient.display_size))
         self.stats.detections += 1
@@ -712,14 +710,17 @@ class EyeFinder:
         return found
 
     def _note_lids(self, found: FrameEyes) -> None:
-        """Whether the lids moved since the last detection, if that was a frame or two ago."""
+        """Whether the frames after this detection may be tracked: not while an eye is narrowed, nor while
+        the lids moved since the last detection, if that was a frame or two ago (tracked frames carry
+        this detection's openness and lids)."""
         now = {name: eye.openness for name, eye in found.eyes.items()}
         last = self._last_detection
-        self.lids_moving = (
+        moving = (
             last is not None
             and self.stats.frames - last[0] <= 2
             and any(abs(now[k] - last[1][k]) > TRACK_LIDS_MOVING for k in now.keys() & last[1].keys())
         )
+        self._lids_unsettled = moving or any(v < TRACK_MIN_OPENNESS for v in now.values())
         self._last_detection = (self.stats.frames, now)
 
     def _refine(self, frame: DecodedFrame, found: FrameEyes) -> FrameEyes:
