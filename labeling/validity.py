@@ -49,7 +49,8 @@ from labeling.schema import REASONS
 #     speaks for is not judged against the floor in a usually sharp take
 # 14: a well resolved spot is occluded under a higher share of its usual area (RESOLVED_SPOT_PX)
 # 15: RESOLVED_SPOT_PX 40 -> 50
-SCORING_VERSION = 15
+# 16: ... only where the eye's spot area is steady over the take (STEADY_SPOT_AREA_MIN, spot_area_steady)
+SCORING_VERSION = 16
 
 # Which thresholds feed each reason (names are protocols.loader.VALIDITY_KEYS); calibration fits these.
 REASON_THRESHOLDS: dict[str, tuple[str, ...]] = {
@@ -100,6 +101,7 @@ TAKE_SHARPNESS = "sharpness_take"
 TAKE_SPOT_MOVED = "spot_moved_radii"
 TAKE_SPOT_LID = "spot_lid_take"
 TAKE_SPOT_USUAL = "spot_usual_px"
+TAKE_SPOT_STEADY = "spot_area_steady"
 TAKE_DERIVED_COLUMNS = (
     TAKE_RELATIVE_SHARPNESS,
     TAKE_SPOT_SHARE,
@@ -108,6 +110,7 @@ TAKE_DERIVED_COLUMNS = (
     TAKE_SPOT_MOVED,
     TAKE_SPOT_LID,
     TAKE_SPOT_USUAL,
+    TAKE_SPOT_STEADY,
 )
 # The spot's place on the cornea is fixed by the take's pose and field, and the subject looks at the phone
 # throughout: a "spot" this far (limbus radii) from where the eye's spot usually lies in the take is a
@@ -144,6 +147,14 @@ LID_CLEAR_AREA_REL = 0.7
 # on the paper protocol's 8 false positives at 43-45 px).
 RESOLVED_SPOT_PX = 50.0
 RESOLVED_SPOT_AREA_REL_MARGIN = 0.1
+# ... where the take shows that steadiness: the eye's median spot area over its judged crops is at least
+# this share of its usual (upper-quartile) area (spot_area_steady). A spot's measured area also depends on
+# what lies under it: the half-way threshold from the iris's level reaches further into a spot's blurred
+# edge over the iris than over the dark pupil, and on one take-eye of the paper protocol's fresh seeds
+# 136-140 a clean 59-64 px spot read 55 px where it lay on the pupil and 97-118 where it lay on the iris
+# (median 0.65 of the usual): 58 spot_occluded false positives. The take-eyes whose occlusions the margin
+# catches read 0.85-0.99 on every simulated set; the two with false positives 0.65 and 0.67.
+STEADY_SPOT_AREA_MIN = 0.8
 # Thresholds that shape the derived measures but are not compared with a measurement of their own.
 DERIVATION_THRESHOLDS = ("blur_openness_min", "blur_openness_rel_min", "motion_blur_max")
 
@@ -369,7 +380,7 @@ def score_crops(
     # a spot the frame resolves well keeps its area to within a few per cent where nothing hides it, so a
     # smaller share of it hidden already shows (RESOLVED_SPOT_PX)
     area_rel_min = np.where(
-        col[TAKE_SPOT_USUAL] >= RESOLVED_SPOT_PX,
+        (col[TAKE_SPOT_USUAL] >= RESOLVED_SPOT_PX) & (col[TAKE_SPOT_STEADY] >= STEADY_SPOT_AREA_MIN),
         t["spot_area_rel_min"] + RESOLVED_SPOT_AREA_REL_MARGIN,
         t["spot_area_rel_min"],
     )
@@ -442,11 +453,12 @@ BLINK_EDGE_S = 0.04
 
 def with_take_measures(crops: pa.Table, thresholds: Thresholds) -> pa.Table:
     """``crops`` (one take's rows) with the derived columns ``sharpness_rel``, ``spot_share``,
-    ``spot_area_rel``, ``sharpness_take``, ``spot_moved_radii``, ``spot_lid_take`` and ``spot_usual_px``
-    appended (float32, null where not judged; ``spot_moved_radii``: see :data:`SPOT_MOVED_RADII`;
-    ``spot_lid_take``: the eye's median ``spot_under_lid`` over its judged crops, see
-    :data:`LID_CLEAR_AREA_REL`; ``spot_usual_px``: the eye's usual spot area in frame pixels, the one
-    ``spot_area_rel`` divides by, see :data:`RESOLVED_SPOT_PX`).
+    ``spot_area_rel``, ``sharpness_take``, ``spot_moved_radii``, ``spot_lid_take``, ``spot_usual_px`` and
+    ``spot_area_steady`` appended (float32, null where not judged; ``spot_moved_radii``: see
+    :data:`SPOT_MOVED_RADII`; ``spot_lid_take``: the eye's median ``spot_under_lid`` over its judged crops,
+    see :data:`LID_CLEAR_AREA_REL`; ``spot_usual_px``: the eye's usual spot area in frame pixels, the one
+    ``spot_area_rel`` divides by, see :data:`RESOLVED_SPOT_PX`; ``spot_area_steady``: the eye's median spot
+    area over that usual area, see :data:`STEADY_SPOT_AREA_MIN`).
 
     ``sharpness_take``: the eye's median ``sharpness`` over its judged crops in the take (null with fewer
     than MIN_REFERENCE_CROPS, and where the eye has no take-relative reference: no ``edge_steepness``).
@@ -527,7 +539,7 @@ def with_take_measures(crops: pa.Table, thresholds: Thresholds) -> pa.Table:
         out = np.exp(per_frame.min(axis=1))[inverse]
     # "usually sharp" lets the floor yield to the take-relative measure: an eye without one keeps the floor
     sharp_take[~has_reference] = np.nan
-    area_rel, moved, usual = _spot_area_rel(crops, thresholds, out, eye, can_judge)
+    area_rel, moved, usual, steady = _spot_area_rel(crops, thresholds, out, eye, can_judge)
     lid_take = np.full(n, np.nan)
     if n and "spot_under_lid" in crops.column_names:
         lid_take = _per_eye_median(_column(crops, "spot_under_lid", n), can_judge, eye)
@@ -539,6 +551,7 @@ def with_take_measures(crops: pa.Table, thresholds: Thresholds) -> pa.Table:
         (TAKE_SPOT_MOVED, moved),
         (TAKE_SPOT_LID, lid_take),
         (TAKE_SPOT_USUAL, usual),
+        (TAKE_SPOT_STEADY, steady),
     ):
         if name in crops.column_names:
             crops = crops.drop_columns([name])
@@ -575,18 +588,19 @@ def _per_eye_median(values: np.ndarray, judged: np.ndarray, eye: np.ndarray) -> 
 
 def _spot_area_rel(
     crops: pa.Table, thresholds: Thresholds, sharpness_rel: np.ndarray, eye: np.ndarray, can_judge: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Each crop's spot area over its eye's usual spot area in the take, its spot's distance from
-    where the eye's spot usually lies (limbus radii), and that usual area (frame pixels), see
-    :func:`with_take_measures`; ``eye`` and ``can_judge`` (in frame, open enough) are that function's, per
-    crop."""
+    where the eye's spot usually lies (limbus radii), that usual area (frame pixels), and the eye's median
+    spot area over it, see :func:`with_take_measures`; ``eye`` and ``can_judge`` (in frame, open enough)
+    are that function's, per crop."""
     n = crops.num_rows
     out = np.full(n, np.nan)
     moved = np.full(n, np.nan)
     usual_px = np.full(n, np.nan)
+    steady = np.full(n, np.nan)
     need = ("spot_present", "spot_area_px", "iris_radius_px", "crop_px", "spot_cx_px", "spot_cy_px")
     if not n or any(c not in crops.column_names for c in need):
-        return out, moved, usual_px
+        return out, moved, usual_px, steady
     from capture import CROP_IRIS_RADII
 
     # in frame pixels: the crop's scale follows the locator's iris radius, which wavers from frame to
@@ -612,7 +626,8 @@ def _spot_area_rel(
             usual = float(np.percentile(area[mine], USUAL_SPOT_AREA_PCT))
             out[here] = area[here] / usual
             usual_px[eye == e] = usual
-    return out, moved, usual_px
+            steady[eye == e] = float(np.median(area[mine])) / usual
+    return out, moved, usual_px, steady
 
 
 def _local_reference(steep: np.ndarray, mine: np.ndarray, frame: np.ndarray, when: np.ndarray) -> np.ndarray:

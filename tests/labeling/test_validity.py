@@ -8,7 +8,7 @@ import pytest
 
 from capture.records import CROP_SCHEMA
 from labeling import REASONS, LabelingError, parse_overrides, score_crops, thresholds_from_protocol
-from labeling.validity import MASKS, RESOLVED_SPOT_PX, with_take_measures
+from labeling.validity import MASKS, RESOLVED_SPOT_PX, STEADY_SPOT_AREA_MIN, with_take_measures
 from protocols import load_protocol
 from tests.labeling.conftest import GOOD, crop_rows
 
@@ -286,6 +286,27 @@ def test_a_well_resolved_spot_shows_a_smaller_occlusion():
             r["spot_area_px"] = 60.0 * 0.4
     v = score_crops(with_take_measures(_take(rows), THR), THR)
     assert not v.valid[~left & np.isin(frames, (5, 6, 7, 8))].any()
+
+
+def test_a_spot_whose_area_wavers_over_the_take_is_not_judged_on_the_resolved_margin():
+    # a clean, well resolved spot (~57 frame px) that reads 0.55 of its size on half the take: where it lies
+    # over the dark pupil the half-way threshold keeps less of its blurred edge than over the iris. The eye's
+    # median area is then under STEADY_SPOT_AREA_MIN of its usual one, so those crops are not occluded at
+    # spot_area_rel_min + the margin (0.6), only under spot_area_rel_min itself (0.5)
+    rows = [{"frame_index": f, "eye": e} for f in range(30) for e in ("left", "right")]
+    for r in rows:
+        r["spot_area_px"] = 240.0 * (0.55 if r["frame_index"] % 2 else 1.0)
+    table = with_take_measures(_take(rows), THR)
+    steady = table["spot_area_steady"].to_numpy(zero_copy_only=False)
+    assert steady.max() < STEADY_SPOT_AREA_MIN
+    assert table["spot_usual_px"].to_numpy(zero_copy_only=False).min() >= RESOLVED_SPOT_PX
+    assert score_crops(table, THR).valid.all()
+    # the same spot steady at its size but for four frames: those four are occluded (the margin applies)
+    for r in rows:
+        r["spot_area_px"] = 240.0 * (0.55 if r["frame_index"] in (5, 6, 7, 8) else 1.0)
+    steady_table = with_take_measures(_take(rows), THR)
+    assert steady_table["spot_area_steady"].to_numpy(zero_copy_only=False).min() == pytest.approx(1.0)
+    assert (~score_crops(steady_table, THR).valid).sum() == 8
 
 
 def test_the_sharpness_floor_yields_to_a_sharp_take_but_catches_a_take_blurred_throughout():
