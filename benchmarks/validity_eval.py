@@ -58,6 +58,7 @@ import collections
 import contextlib
 import io
 import json
+import re
 import sys
 import tempfile
 import time
@@ -243,12 +244,19 @@ ERROR_TRUTH = ("occluded_fraction", "phone_hole_fraction", "openness", "spot_are
 
 
 def evaluate(
-    sim: Path, work: Path, errors: dict[tuple[str, ...], ErrorGroup] | None = None
+    sim: Path,
+    work: Path,
+    errors: dict[tuple[str, ...], ErrorGroup] | None = None,
+    leave_out: re.Pattern[str] | None = None,
 ) -> tuple[dict[str, Counts], dict[str, Counts], int, int, int, int]:
     """Counts per reason (all crops; crops within LOCATOR_GOOD_RADII only); truth rows without a label
     row; label rows in all; crops off the true iris (not found included); eyes in frame not found.
-    ``errors``, when given, collects the errors per (reason, "FP"/"FN", seed folder, take, eye)."""
+    ``errors``, when given, collects the errors per (reason, "FP"/"FN", seed folder, take, eye); takes
+    whose id ``leave_out`` matches (``re.search``) are not counted at all."""
     labels = read_labels(work, columns=["session_id", "take_id", "frame_index", "eye", "reasons"])
+    if leave_out is not None:
+        kept = [not leave_out.search(t) for t in labels["take_id"].to_pylist()]
+        labels = labels.filter(pa.array(kept, pa.bool_()))
     counts = {r: Counts() for r in REASONS}
     located = {r: Counts() for r in REASONS}
     unlabelled = off_eye = not_found = 0
@@ -258,6 +266,8 @@ def evaluate(
         by_take[(sid, tid)] = part
     for truth_path in sorted((sim / "truth").glob("*/*.parquet")):
         key = (truth_path.parent.name, truth_path.stem)
+        if leave_out is not None and leave_out.search(key[1]):
+            continue
         truth = pq.read_table(truth_path)
         lab = by_take.get(key)
         if lab is None:
@@ -455,6 +465,14 @@ def main(argv: list[str] | None = None) -> int:
         metavar="N",
         help="list the N take-eyes with the most false positives and negatives of each reason",
     )
+    p.add_argument(
+        "--leave-out",
+        type=re.compile,
+        default=None,
+        metavar="REGEX",
+        help="count no take whose id matches (re.search), e.g. '^S3-r8' for the paper protocol's far small "
+        "screen, whose spot is under the search's resolution (docs/labeling.md)",
+    )
     args = p.parse_args(argv)
 
     print(
@@ -462,6 +480,7 @@ def main(argv: list[str] | None = None) -> int:
         + (f"{args.width}x{args.height}" if args.width and args.height else "the protocol's frame size")
         + f", {args.subjects} subject(s) and {args.duration_s:g} s takes, {args.max_takes} takes per subject and seed,"
         + f" {describe_rate(args.rate)}"
+        + (f"; takes matching {args.leave_out.pattern!r} left out" if args.leave_out else "")
     )
     print(
         f"truth bands: blur >= {BLUR_MIN_RADII} iris radii; eye closed openness < {OPEN_POS} (open > {OPEN_NEG}); "
@@ -475,7 +494,9 @@ def main(argv: list[str] | None = None) -> int:
         root = args.keep or Path(tmp)
         for seed in args.seeds:
             sim, work, secs = simulate_and_label(seed, root, args)
-            counts, located, unlabelled, rows, off_eye, not_found = evaluate(sim, work, errors)
+            counts, located, unlabelled, rows, off_eye, not_found = evaluate(
+                sim, work, errors, args.leave_out
+            )
             print_table(
                 f"seed {seed}: {rows} crops labelled, {unlabelled} truth rows without a label, {off_eye} crops "
                 f"centred > {LOCATOR_MAX_RADII} iris radii off the true iris or not found (skipped but for "
