@@ -7,7 +7,8 @@ its own files atomically, so whichever engine runs it, and however often, the fi
 method (no state leaks from the parent; libraries with threads, like MediaPipe, are safe), at most
 ``workers`` tasks in flight. An exception inside a task becomes a failed :class:`TaskResult`; a worker
 that dies (killed, out of memory, a crash in native code) breaks the pool: the pool is rebuilt and the
-tasks that were in flight are retried up to ``max_retries`` times before they count as failed.
+tasks that were in flight are retried up to ``max_retries`` times before they count as failed. A worker
+whose scheduler is gone (killed alone, not with its process group) ends within a second.
 ``workers=0`` runs tasks in this process (debugging). Other engines (``"ray"``) plug in behind the same
 call; their options (``address``, ``cpus_per_task``, ``memory_per_task_mb``) are accepted now.
 """
@@ -56,6 +57,28 @@ class TaskResult(Generic[T, R]):
 def default_workers() -> int:
     """Half the cores (at least one): each worker's decoder already uses a few threads."""
     return max(1, (os.cpu_count() or 2) // 2)
+
+
+# How often (s) a worker checks that the scheduler that started it is still there.
+PARENT_POLL_S = 0.5
+
+
+def _exit_with_parent(parent_pid: int) -> None:
+    """Pool initializer: end this worker soon after the scheduler's process is gone.
+
+    A worker of a ``spawn`` pool outlives its parent when only the parent is killed (``kill PID``, a batch
+    system's SIGTERM, an OOM kill): it would sit idle holding its MediaPipe model (~500 MB), or finish
+    the take it holds, beside the workers of the rerun. A take it leaves half done costs nothing, since
+    shards are written atomically and the rerun does that take again.
+    """
+    import threading
+
+    def watch() -> None:
+        while os.getppid() == parent_pid:
+            time.sleep(PARENT_POLL_S)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
 
 
 def _call(fn: Callable[[T], R], task: T) -> tuple[R, float]:
@@ -186,7 +209,9 @@ def _run_pool(
     started: dict[int, float] = {}
     while queue or suspects:
         batch, width = (suspects, 1) if suspects else (queue, n_workers)
-        pool = ProcessPoolExecutor(max_workers=width, mp_context=ctx)
+        pool = ProcessPoolExecutor(
+            max_workers=width, mp_context=ctx, initializer=_exit_with_parent, initargs=(os.getpid(),)
+        )
         inflight: dict[Future[Any], int] = {}
         broken = False
         try:

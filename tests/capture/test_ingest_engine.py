@@ -219,3 +219,50 @@ def test_a_dying_task_is_the_only_one_blamed() -> None:
     assert {r.index for r in results if not r.ok} == {5}
     assert results[5].attempts == 2 and "worker process died" in (results[5].error or "")
     assert {r.index: r.value for r in results if r.ok} == {i: i for i in range(10) if i != 5}
+
+
+def _note_pid_and_sleep(folder: str) -> int:
+    """A task that says which worker runs it, then holds that worker as a long take would."""
+    Path(folder, f"pid-{os.getpid()}").write_text("")
+    time.sleep(60)
+    return os.getpid()
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    # a zombie (exited, not yet reaped by its new parent) is gone for our purpose
+    with open(f"/proc/{pid}/stat") as fh:
+        return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc to see the workers")
+def test_workers_end_when_the_scheduler_is_killed(tmp_path: Path) -> None:
+    """kill -9 of the scheduler alone (not its process group): its workers notice and end within seconds,
+    instead of holding their models idle or finishing their takes beside a rerun's workers."""
+    code = (
+        "from ciskit.engine import run_tasks\n"
+        "from tests.capture.test_ingest_engine import _note_pid_and_sleep\n"
+        f"run_tasks(_note_pid_and_sleep, [{str(tmp_path)!r}] * 2, workers=2)\n"
+    )
+    scheduler = subprocess.Popen([sys.executable, "-c", code], cwd=REPO)
+    workers: list[int] = []
+    try:
+        deadline = time.monotonic() + 90
+        while len(workers) < 2 and time.monotonic() < deadline:
+            workers = [int(p.name.split("-")[1]) for p in tmp_path.glob("pid-*")]
+            time.sleep(0.2)
+        assert len(workers) == 2, "the workers did not start"
+        scheduler.kill()
+        scheduler.wait()
+        deadline = time.monotonic() + 10
+        while any(_alive(p) for p in workers) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert not [p for p in workers if _alive(p)], "workers outlived their scheduler"
+    finally:
+        scheduler.kill()
+        for p in workers:
+            if _alive(p):
+                os.kill(p, signal.SIGKILL)
