@@ -6,10 +6,10 @@ landmarks with the irises (468-477) and the eyelids, and blink scores; BlazeFace
 gives the face score. Between detections each iris is tracked in the full-resolution luma plane by
 normalised cross-correlation against a template cut at the last detection (so errors do not accumulate);
 a weak match re-detects at once, and so does an eye the last detection saw narrowed or whose lids moved
-between two close detections (they are moving, and a tracked frame would carry their old place). At every scheduled detection the tracker's
-prediction is compared with the detection, and the interval halves when tracking drifted by more than
-``TRACK_TOLERANCE_RADII`` iris radii, doubling back towards ``every_n`` while it holds: tracking is used
-only where it is as accurate.
+between two close detections (they are moving, and a tracked frame would carry their old place). At every
+scheduled detection the tracker's prediction is compared with the detection, and the interval halves when
+tracking drifted by more than ``TRACK_TOLERANCE_RADII`` iris radii, doubling back towards ``every_n`` while
+it holds: tracking is used only where it is as accurate.
 
 All coordinates in results are full-resolution pixels in display orientation (pixel centres at integers).
 """

@@ -18,6 +18,7 @@ from __future__ import annotations
 import logging
 import multiprocessing
 import os
+import threading
 import time
 import traceback
 from collections.abc import Callable, Iterable, Sequence
@@ -71,7 +72,6 @@ def _exit_with_parent(parent_pid: int) -> None:
     the take it holds, beside the workers of the rerun. A take it leaves half done costs nothing, since
     shards are written atomically and the rerun does that take again.
     """
-    import threading
 
     def watch() -> None:
         while os.getppid() == parent_pid:
