@@ -13,10 +13,10 @@ IOD, in two sets of frames:
   failed the centre is the face model's own, and usually far off.
 
 Both are split by the face's view angle: the angle between the head's forward direction and the line from
-the eyes to the selfie camera. The simulator's face is a flat photo warped onto the 3D head by an affine
-map, which looks like a face up to about 30 degrees; further round, the rendered eyeballs and the photo's
-lids no longer agree as they would on a real head (docs/ingest.md), so that bin says more about the
-simulator than about the locator. ``--sim DIR --work DIR`` evaluates an existing simulated session and
+the eyes to the selfie camera. The simulator's face is a flat photo on the plane through the 3D head's eyes
+and mouth, seen in perspective, which looks like a face up to about 30 degrees; further round, a flat
+picture seen from the side and the rendered eyeballs no longer agree as they would on a real head
+(docs/ingest.md), so that bin says more about the simulator than about the locator. ``--sim DIR --work DIR`` evaluates an existing simulated session and
 its work dir instead (e.g. ``benchmarks/ingest_bench.py``'s 4K take, ingested and labelled).
 
     nice .venv/bin/python benchmarks/eye_locator_eval.py --seeds 11 12 13 [--keep DIR [--reuse]]

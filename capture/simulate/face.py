@@ -3,8 +3,11 @@
 A real photo (``skimage.data.astronaut()`` by default) is located once with MediaPipe's FaceLandmarker
 (iris centres 468..477, eyelid contours). Its eye openings are inpainted into closed lids, so the photo's
 own irises never show; every frame then opens the lids again (by the take's ``openness``) over the
-ray-traced eyeball. The photo is warped by an affine transform that puts its eyes and mouth where the 3D
-head projects, so a face locator finds the eyes where the ground truth says they are.
+ray-traced eyeball. The photo is a plane through the 3D head's eyes and mouth, seen by the selfie camera: a
+homography puts its eyes, mouth and brow where the head projects them, so a face locator finds the eyes
+where the ground truth says they are, and a head turned in depth shows its nearer side larger, as the
+ray-traced eyeballs do (an affine map, before RENDER_VERSION 4, drew both lid openings at one scale
+around eyeballs 9-10 % apart in size at a 30 degree view).
 
 Sides are the subject's own: in an unmirrored photo the subject's left eye is on the image's right.
 """
@@ -250,25 +253,41 @@ def _paint_lids_shut(
     return np.ascontiguousarray(painted[:, :, ::-1])
 
 
-def face_affine(face: FaceModel, targets_px: dict[str, np.ndarray]) -> np.ndarray:
-    """2x3 affine taking the photo's iris centres and mouth to ``targets_px`` ("left", "right", "mouth")."""
-    src = np.array(
-        [face.iris_centre_px["left"], face.iris_centre_px["right"], face.mouth_centre_px], np.float32
-    )
-    dst = np.array([targets_px["left"], targets_px["right"], targets_px["mouth"]], np.float32)
-    return cv2.getAffineTransform(src, dst).astype(np.float64)
+def face_brow_px(left: np.ndarray, right: np.ndarray, mouth: np.ndarray) -> np.ndarray:
+    """The brow point of a face plane: the mouth mirrored through the eyes' midpoint (2D or 3D points)."""
+    mid = (np.asarray(left, np.float64) + np.asarray(right, np.float64)) / 2
+    return 2 * mid - np.asarray(mouth, np.float64)
 
 
-def warp_face(face: FaceModel, affine: np.ndarray, size: tuple[int, int]) -> np.ndarray:
-    """The closed-lid photo warped into a frame of ``size`` = (width, height), (H, W, 3) uint8.
+def face_homography(face: FaceModel, targets_px: dict[str, np.ndarray]) -> np.ndarray:
+    """3x3 homography taking the photo's iris centres, mouth and brow to ``targets_px`` ("left", "right",
+    "mouth", "brow"): the photo as the plane through those points of the head, projected.
+
+    Without a "brow" target the brow is placed as in the photo (:func:`face_brow_px`), which makes the map
+    the affine one through the other three points.
+    """
+    photo = [face.iris_centre_px["left"], face.iris_centre_px["right"], face.mouth_centre_px]
+    src = np.array(photo + [face_brow_px(*photo)], np.float32)
+    brow = targets_px.get("brow")
+    if brow is None:
+        brow = face_brow_px(targets_px["left"], targets_px["right"], targets_px["mouth"])
+    dst = np.array([targets_px["left"], targets_px["right"], targets_px["mouth"], brow], np.float32)
+    return cv2.getPerspectiveTransform(src, dst).astype(np.float64)
+
+
+def warp_face(face: FaceModel, homography: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """The closed-lid photo warped by ``homography`` (3x3, :func:`face_homography`) into a frame of ``size``
+    = (width, height), (H, W, 3) uint8.
 
     Where the frame reaches past the photo it shows the photo's edge, smeared out of focus like a
     background; a reflected border would add a second, mirrored face for face detectors to find.
     """
     w, h = size
-    sharp = cv2.warpAffine(face.closed, affine, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    inside = cv2.warpAffine(
-        np.full(face.closed.shape[:2], 255, np.uint8), affine, size, flags=cv2.INTER_LINEAR, borderValue=0
+    sharp = cv2.warpPerspective(
+        face.closed, homography, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
+    )
+    inside = cv2.warpPerspective(
+        np.full(face.closed.shape[:2], 255, np.uint8), homography, size, flags=cv2.INTER_LINEAR, borderValue=0
     )
     if inside.min() == 255:
         return sharp
@@ -280,8 +299,13 @@ def warp_face(face: FaceModel, affine: np.ndarray, size: tuple[int, int]) -> np.
     return np.asarray(cv2.blendLinear(sharp, soft, alpha, 1.0 - alpha), dtype=np.uint8)
 
 
-def _apply(affine: np.ndarray, pts: np.ndarray) -> np.ndarray:
-    return np.asarray(pts, dtype=np.float64) @ affine[:, :2].T + affine[:, 2]
+def apply_homography(homography: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """Points (N, 2) through a 3x3 homography (a 2x3 affine is taken as one)."""
+    H = np.asarray(homography, dtype=np.float64)
+    if H.shape == (2, 3):
+        H = np.vstack([H, [0.0, 0.0, 1.0]])
+    p = np.asarray(pts, dtype=np.float64) @ H[:, :2].T + H[:, 2]
+    return p[:, :2] / p[:, 2:3]
 
 
 # The lower lid follows the eye's vertical gaze this much of the upper lid's one to one (it drops in
@@ -303,11 +327,11 @@ class EyeOpening:
     """
 
     def __init__(
-        self, face: FaceModel, side: str, affine: np.ndarray, frame_size: tuple[int, int], margin_px: int
+        self, face: FaceModel, side: str, homography: np.ndarray, frame_size: tuple[int, int], margin_px: int
     ):
         self.side = side
-        self.upper = _apply(affine, face.upper_lid_px[side])
-        self.lower = _apply(affine, face.lower_lid_px[side])
+        self.upper = apply_homography(homography, face.upper_lid_px[side])
+        self.lower = apply_homography(homography, face.lower_lid_px[side])
         pts = np.vstack([self.upper, self.lower])
         w, h = frame_size
         x0, y0 = np.floor(pts.min(axis=0)).astype(int) - margin_px

@@ -34,7 +34,8 @@ from capture.simulate.face import (
     InjectedEvent,
     blink_openness,
     composite_eye,
-    face_affine,
+    face_brow_px,
+    face_homography,
     plan_events,
     stroke_mask,
     warp_face,
@@ -219,7 +220,8 @@ def _project(geo: TakeGeometry, pts_world: np.ndarray) -> np.ndarray:
 
 
 def face_targets_px(geo: TakeGeometry, face: FaceModel) -> dict[str, np.ndarray]:
-    """Where the photo's iris centres and mouth must land: the head's eye openings and mouth, projected.
+    """Where the photo's iris centres, mouth and brow must land: the head's eye openings, mouth and the
+    mouth's mirror image through the eyes (:func:`face_brow_px`), projected; the four span the face plane.
 
     The lids sit on the cornea and follow the gaze, so each opening is centred on the limbus centre of the
     eye looking at the phone, the eye's turn in the head limited to LID_FOLLOW_DEG (the photo's subject
@@ -234,8 +236,9 @@ def face_targets_px(geo: TakeGeometry, face: FaceModel) -> dict[str, np.ndarray]
     ipd = float(np.linalg.norm(lim["left"] - lim["right"]))
     # Head frame: y up, z out of the back; the mouth sits below the eyes and about 1 cm in front of them.
     mouth = mid + geo.head_R @ np.array([0.0, -face.mouth_below_eyes_ratio * ipd, -0.01])
-    pts = _project(geo, np.vstack([lim["left"], lim["right"], mouth]))
-    return {"left": pts[0], "right": pts[1], "mouth": pts[2]}
+    brow = face_brow_px(lim["left"], lim["right"], mouth)
+    pts = _project(geo, np.vstack([lim["left"], lim["right"], mouth, brow]))
+    return {"left": pts[0], "right": pts[1], "mouth": pts[2], "brow": pts[3]}
 
 
 def quantise_gaze(targets_world_m: np.ndarray, distance_m: float) -> tuple[np.ndarray, np.ndarray]:
@@ -376,17 +379,15 @@ def simulate_take(job: TakeJob, face: FaceModel) -> dict[str, Any]:
     n = len(times)
 
     targets_px = face_targets_px(geo, face)
-    affine = face_affine(face, targets_px)
-    face_sharp = warp_face(face, affine, (W, H))
+    homography = face_homography(face, targets_px)
+    face_sharp = warp_face(face, homography, (W, H))
     static = cv2.GaussianBlur(face_sharp, (0, 0), job.blur_sigma_px)
     pad = int(math.ceil(3 * job.blur_sigma_px)) + 1
-    iod_frame = float(
-        np.linalg.norm(affine[:, :2] @ (face.iris_centre_px["left"] - face.iris_centre_px["right"]))
-    )
+    iod_frame = float(np.linalg.norm(targets_px["left"] - targets_px["right"]))
     # room around the lids for lashes, strokes and the lids' travel with the gaze (15 degrees up or down
     # moves the iris about 3 mm, 0.05 of the inter-ocular distance)
     margin = pad + 3 + int(math.ceil(0.11 * iod_frame))
-    openings = {s: EyeOpening(face, s, affine, (W, H), margin) for s in EYES}
+    openings = {s: EyeOpening(face, s, homography, (W, H), margin) for s in EYES}
 
     targets = eye_target_path(geo.pose, geo.phone, n, job.rng(RNG_GAZE), fps=spec.fps)
     dist = float(
@@ -592,7 +593,9 @@ def _truth_record(
 TRUTH_RECORD_KEY = b"ciskit.simulate.take"
 FINGERPRINT_KEY = b"ciskit.simulate.fingerprint"
 # Bump when the rendering changes, so that reruns redo old takes instead of resuming them.
-RENDER_VERSION = 3  # 2: the phone is held on the line to the highlight's centre; 3: lids follow the gaze
+# 2: the phone is held on the line to the highlight's centre; 3: lids follow the gaze; 4: the face photo is a
+# plane in perspective (a homography), not an affine map, so its nearer side is drawn larger
+RENDER_VERSION = 4
 
 
 def truth_table_path(job: TakeJob) -> Path:

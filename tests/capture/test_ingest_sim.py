@@ -28,8 +28,8 @@ def _middle_column_protocol(folder):
     """The demo protocol cut to its middle column, with a take spec matching the simulated videos.
 
     The simulated phone is held on the line from the eyes to the highlight, so from a side column the
-    front camera sees the face from up to 45 degrees aside; the simulator's face is a flat photo, and an
-    affine warp of a frontal face is no 45-degree view for MediaPipe. The middle column keeps the views
+    front camera sees the face from up to 45 degrees aside; the simulator's face is a flat photo, and a
+    frontal face seen from 45 degrees is no head turned by 45 for MediaPipe. The middle column keeps the views
     frontal, which is what these accuracy figures are about (the yaw +30 pose take is still in).
     """
     raw = yaml.safe_load(small_protocol_yaml(width=W, height=H, min_duration_s=0.4))

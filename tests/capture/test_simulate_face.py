@@ -10,17 +10,23 @@ import numpy as np
 import pytest
 
 from capture.simulate.face import (
+    EYES,
     EventRates,
     EyeOpening,
     FaceError,
+    apply_homography,
     blink_openness,
-    face_affine,
+    face_homography,
     load_face_image,
     locate_face,
     plan_events,
     stroke_mask,
 )
+from capture.simulate.rig import default_video_spec
+from capture.simulate.tagphoto import world_to_camera
+from capture.simulate.take import TakeJob, face_targets_px, take_geometry
 from capture.simulate.video import motion_blur_kernel
+from protocols import load_protocol, plan_takes
 
 pytest.importorskip("mediapipe")
 
@@ -69,20 +75,54 @@ def test_real_face_photos_are_located(shared_data: Path):
     assert face.inter_ocular_px > 50
 
 
-def test_the_affine_puts_eyes_and_mouth_on_their_targets(astronaut):
+def test_the_homography_puts_eyes_mouth_and_brow_on_their_targets(astronaut):
     _, face = astronaut
     targets = {
         "left": np.array([700.0, 400.0]),
         "right": np.array([500.0, 405.0]),
         "mouth": np.array([602.0, 600.0]),
+        "brow": np.array([598.0, 215.0]),  # not the mouth's mirror image: a plane seen in perspective
     }
-    A = face_affine(face, targets)
-    for key, src in (
-        ("left", face.iris_centre_px["left"]),
-        ("right", face.iris_centre_px["right"]),
-        ("mouth", face.mouth_centre_px),
-    ):
-        assert np.allclose(A[:, :2] @ src + A[:, 2], targets[key], atol=1e-3)
+    H = face_homography(face, targets)
+    left, right, mouth = face.iris_centre_px["left"], face.iris_centre_px["right"], face.mouth_centre_px
+    src = np.array([left, right, mouth, left + right - mouth])
+    assert np.allclose(
+        apply_homography(H, src), [targets[k] for k in ("left", "right", "mouth", "brow")], atol=1e-3
+    )
+    # without a brow, the brow keeps the photo's place: the affine map through the other three
+    del targets["brow"]
+    A = face_homography(face, targets)
+    assert np.allclose(A[2], [0.0, 0.0, 1.0], atol=1e-9)
+    assert np.allclose(
+        apply_homography(A, src[:3]), [targets[k] for k in ("left", "right", "mouth")], atol=1e-3
+    )
+
+
+def test_a_head_turned_in_depth_draws_its_nearer_eye_as_much_larger_as_its_nearer_eyeball(astronaut):
+    """At a 30 degree view the nearer eye is ~3 cm closer: the photo around it (lids, lashes) must grow as
+    its limbus does, as 1 / depth (an affine map of the photo drew both eyes at one scale around eyeballs
+    9-10 % apart). Measured across the eye, along the photo's vertical: along the turn, a plane receding
+    in depth is foreshortened more on its far side as well."""
+    _, face = astronaut
+    proto = load_protocol("demo")
+    spec = default_video_spec(proto)
+    take = next(t for t in plan_takes(proto, "D2") if t.yaw_deg == 30 and t.position == "centre")
+    job = TakeJob(proto, "S01-D2", "S01", 1.7, take, spec, EventRates(), 0, Path("."), Path("."))
+    geo = take_geometry(job)
+    H = face_homography(face, face_targets_px(geo, face))
+    depth = {
+        s: float(world_to_camera(geo.front_R, geo.front_C, geo.eyes_world_m[s][None])[0, 2]) for s in EYES
+    }
+    near, far = sorted(EYES, key=depth.get)
+    limbus_ratio = depth[far] / depth[near]  # the projected limbus radius goes as 1 / depth
+    step = np.array([0.0, 0.1 * face.inter_ocular_px])
+    drawn = {}
+    for s in EYES:
+        c = face.iris_centre_px[s]
+        a, b = apply_homography(H, np.array([c - step, c + step]))
+        drawn[s] = float(np.linalg.norm(b - a))
+    assert limbus_ratio > 1.05
+    assert drawn[near] / drawn[far] == pytest.approx(limbus_ratio, rel=0.02)
 
 
 def test_lid_masks_close_with_openness(astronaut):

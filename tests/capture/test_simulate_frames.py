@@ -28,7 +28,7 @@ def _one_take(out: Path, spec: VideoSpec, events: EventRates, seed: int):
     """The first take of the demo's middle column (nearest row: the biggest spot) as decoded frames and its
     truth table. The middle column, because the phone is held on the line to the highlight: from a corner
     the front camera sees the face 45 degrees from the front, and the simulator's face is a flat photo
-    (an affine warp of a frontal face is no 45-degree view for MediaPipe)."""
+    (a frontal face seen from 45 degrees is no head turned by 45 for MediaPipe)."""
     raw = yaml.safe_load(Path(load_protocol("demo").source).read_text())
     raw["grid"]["cols"] = 1
     raw["runs"]["pose_region"] = [2, 1]
