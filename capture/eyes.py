@@ -355,7 +355,8 @@ def fit_limbus_once(
 
     An eye looking into its corner hides one lateral arc behind the lid corner: where most of an arc lies
     outside the lid opening, only the other arc scores, at ``prior_radius_px`` or else the locator's radius
-    (one arc fixes the centre across it, not the radius); with both hidden there is nothing to fit.
+    (one arc fixes the centre across it, not the radius); with both hidden there is nothing to fit. A
+    two-arc circle under LIMBUS_MIN_VERTICAL of the locator's vertical radius is not ``inside`` either.
     """
     r = eye.radius_px
     if r < REFINE_MIN_RADIUS_PX:
@@ -449,6 +450,12 @@ def fit_limbus_once(
     dx = _parabola(grid, ix, iy, axis=1) * grid_step if inside else 0.0
     dy = _parabola(grid, ix, iy, axis=0) * grid_step if inside else 0.0
     radius = radii[1 + int(step[k].argmax())]
+    if (
+        visible.all()
+        and eye.vertical_radius_px
+        and radius / fs < LIMBUS_MIN_VERTICAL * eye.vertical_radius_px
+    ):
+        inside = False  # an edge inside the iris (LIMBUS_MIN_VERTICAL): no answer, as a centre on the border
     return (
         x0 + (gx.reshape(-1)[k] + dx + 0.5) / fs - 0.5,
         y0 + (gy.reshape(-1)[k] + dy + 0.5) / fs - 0.5,
@@ -456,6 +463,15 @@ def fit_limbus_once(
         inside,
     )
 
+
+# A two-arc circle smaller than this share of MediaPipe's vertical iris semi-axis is an edge inside the iris (a
+# ring of its texture, the pupil's rim), not the limbus: MediaPipe's vertical radius reads 0.81-0.96 of the
+# truth at every view measured (RENDER_VERSION 4, 4K and 1080p, faces seen from 10-32 degrees), while its
+# radius, which centres the search, reads 1.03-1.19 head-on and 0.82-0.97 at a 30 degree yaw. There the
+# two-arc search's smallest circles (0.85 of MediaPipe's radius, 0.7 of the truth) found such a ring 0.3
+# radii beside an iris MediaPipe had centred within 2 px; yaw +30 pose takes, labelled valid frames within
+# 2 % of the inter-ocular distance: 38 -> 53 % (4K, 8 seeds), position takes unchanged.
+LIMBUS_MIN_VERTICAL = 0.97
 
 SPOT_OVER_P80 = 0.15  # a reflection stands this far (of full scale) above the patch's 80th percentile
 
@@ -643,6 +659,7 @@ class FinderStats:
     drift_failures: int = 0
     max_drift_radii: float = 0.0
     refined: int = 0
+    refitted: int = 0  # tracked frames whose unfitted eye got a limbus fit (EyeFinder._refit_unfitted)
 
 
 class EyeFinder:
@@ -662,6 +679,7 @@ class EyeFinder:
         # set at each detection: the next frame is detected too (TRACK_MIN_OPENNESS, TRACK_LIDS_MOVING)
         self._lids_unsettled = False
         self._last_detection: tuple[int, dict[str, float]] | None = None  # (frame count, openness per eye)
+        self._fitted_eyes: set[str] = set()  # eyes a detection of this take has fitted (_refit_unfitted)
 
     def locate(self, frame: DecodedFrame) -> FrameEyes:
         """Both eyes of the next frame of the take (frames must come in order)."""
@@ -679,6 +697,7 @@ class EyeFinder:
         # openness and blink score, so tracking through a blink would hide it (eye_closed recall fell from
         # 1.0 to 0.8 when weak matches re-detected only every third frame)
         if not due and not weak and not self._lids_unsettled and predicted is not None:
+            predicted = self._refit_unfitted(frame, predicted)
             self.since += 1
             self.stats.tracked += 1
             self.state = predicted
@@ -708,6 +727,39 @@ class EyeFinder:
             }
         self.trackers = fresh
         return found
+
+    def _refit_unfitted(self, frame: DecodedFrame, predicted: FrameEyes) -> FrameEyes:
+        """``predicted`` with a limbus fit, on this tracked frame, of each eye whose centre is the face model's
+        own (its fit failed at the last detection, ``fitted`` False) though an earlier detection of the take
+        fitted it, and that eye's tracker restarted there.
+
+        A detection during a motion blur fails its fits, and the tracker then carries the face model's
+        centre onto the sharp frames after it until the next detection (measured on a 1080p take: 2.8 % of
+        the inter-ocular distance off on the first sharp frame, against 0.8-1.4 % fitted). A fit costs
+        about a millisecond an eye; it is tried only while the carried centre is unfitted, and only for an
+        eye the take has fitted: one whose fits fail at every detection (a weak limbus, a pale iris) keeps
+        the face model's centres throughout, rather than jumping between those and the odd fit that passes
+        (on a real face moving at 720p, 3 % of the inter-ocular distance against the known motion).
+        """
+        eyes = dict(predicted.eyes)
+        changed = False
+        prior = max((float(np.median(h)) for h in self.radii.values() if h), default=None)
+        for name, eye in predicted.eyes.items():
+            if (
+                eye.fitted is not False
+                or name not in self._fitted_eyes
+                or eye.radius_px < REFINE_MIN_RADIUS_PX
+            ):
+                continue
+            fit = fit_limbus(frame, eye, prior_radius_px=prior)
+            if fit is None:
+                continue
+            self.stats.refitted += 1
+            changed = True
+            eyes[name] = replace(eye, x_px=fit[0], y_px=fit[1], refined=True, fitted=True)
+            xs, ys = frame.orientation.to_stored(fit[0], fit[1])
+            self.trackers[name] = IrisTracker(frame.luma, xs, ys, eye.radius_px)
+        return replace(predicted, eyes=eyes) if changed else predicted
 
     def _note_lids(self, found: FrameEyes) -> None:
         """Whether the frames after this detection may be tracked: not while an eye is narrowed, nor while
@@ -746,14 +798,20 @@ class EyeFinder:
             fit = fit_limbus(frame, eye, prior_radius_px=prior or None)
             if fit is not None:
                 self.stats.refined += 1
+                self._fitted_eyes.add(name)
                 x, y, r_h = fit
                 r = max(r_h, eye.vertical_radius_px or 0.0)
                 eye = replace(eye, x_px=x, y_px=y, radius_px=r, refined=True, fitted=True)
             elif eye.radius_px >= REFINE_MIN_RADIUS_PX:  # tried and failed (a smaller iris is not tried)
                 eye = replace(eye, fitted=False)
             hist = self.radii[name]
-            hist.append(eye.radius_px)
-            del hist[:-RADIUS_MEDIAN_OF]
+            # a narrowed eye's radius is no limbus (the lids hide it, MediaPipe's shrinks with them, and its fit
+            # fails): through a blink the running median fell from 1.01 to 0.79 of the truth, and the
+            # openness it scales read a shut nearer eye 0.30-0.44 open on 4K yaw +30 takes (eye_closed
+            # recall 0.942 -> 0.972 on validity_eval's 4K seeds 111-120, 0.968 -> 0.996 at 1080p)
+            if eye.openness >= TRACK_MIN_OPENNESS or not hist:
+                hist.append(eye.radius_px)
+                del hist[:-RADIUS_MEDIAN_OF]
             eyes[name] = eye
         # Both limbi are the same size and, at a selfie's distance, within a few per cent of one another's
         # distance from the camera, while a lid squeezes a fit only smaller: each crop takes the larger of the

@@ -36,8 +36,10 @@ from protocols import PlannedTake, Protocol, atomic_path, load_protocol
 
 log = logging.getLogger(__name__)
 
-INGEST_VERSION = "4"  # 2: iris_fitted; 3: a narrowed eye re-detects (eyes.TRACK_MIN_OPENNESS);
-# 4: so do lids still moving (eyes.TRACK_LIDS_MOVING)
+INGEST_VERSION = "5"  # 2: iris_fitted; 3: a narrowed eye re-detects (eyes.TRACK_MIN_OPENNESS);
+# 4: so do lids still moving (eyes.TRACK_LIDS_MOVING); 5: an unfitted eye is fitted on tracked frames
+# (eyes.EyeFinder._refit_unfitted), a limbus circle is no smaller than eyes.LIMBUS_MIN_VERTICAL, and a
+# narrowed eye's radius stays out of the running median
 FINGERPRINT_KEY = b"ciskit.source_fingerprint"
 
 

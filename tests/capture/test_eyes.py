@@ -10,7 +10,16 @@ import numpy as np
 import pytest
 
 from capture.decode import iter_frames
-from capture.eyes import TRACK_MIN_OPENNESS, EyeFinder, FaceLocator, pairwise_sum
+from capture.eyes import (
+    LIMBUS_MIN_VERTICAL,
+    TRACK_MIN_OPENNESS,
+    EyeFinder,
+    EyeState,
+    FaceLocator,
+    fit_limbus,
+    fit_limbus_once,
+    pairwise_sum,
+)
 from capture.measure import _percentiles, percentiles_linear
 from capture.records import LocatorError
 from tests.capture.ingest_media import encode_video, face_scene, load_face, moving_frames, shift_of
@@ -193,3 +202,50 @@ def test_iris_fitted_tells_a_limbus_fit_from_the_face_models_guess(
         table = crop_video(video, name, "s").table
         fitted[name] = {v for v, e in zip(table["iris_fitted"].to_pylist(), table["eye"].to_pylist()) if e}
     assert fitted == {"sharp": {True}, "painted": {False}, "small": {None}}
+
+
+def _ringed_iris_frame(tmp_path: Path, radius: float, ring: bool = True) -> Path:
+    """A pale iris (a weak limbus: iris 0.55 against sclera 0.65) whose darker inner zone ends in a stronger
+    ring at 0.75 of its radius (``ring``), with a pupil; 640x480, the iris at (320, 240)."""
+    yy, xx = np.mgrid[0:480, 0:640]
+    rho = np.hypot(xx - 320.0, yy - 240.0)
+    img = np.full(rho.shape, 0.65)
+    img[rho < radius] = 0.55
+    if ring:
+        img[rho < 0.75 * radius] = 0.3
+    img[rho < 0.3 * radius] = 0.08
+    rgb = np.repeat((cv2.GaussianBlur(img, (0, 0), 1.2) * 255).astype(np.uint8)[..., None], 3, axis=2)
+    return encode_video(tmp_path / f"iris-ring-{ring}.mp4", [rgb] * 2)
+
+
+def test_an_edge_inside_the_iris_is_not_taken_for_the_limbus(tmp_path: Path) -> None:
+    """The two-arc search runs over 0.85-1.25 of MediaPipe's radius, which reads 0.82-0.97 of the truth at a
+    30 degree yaw: its smallest circles then reach 0.7 of the limbus, where a ring of the iris's texture can
+    step more than a pale limbus does. A circle under LIMBUS_MIN_VERTICAL of MediaPipe's vertical radius
+    (0.81-0.96 of the truth at every view) is no answer."""
+    radius = 40.0
+    frame = next(iter_frames(_ringed_iris_frame(tmp_path, radius)))
+    eye = EyeState(
+        eye="right",
+        x_px=322.0,
+        y_px=239.0,
+        radius_px=0.85 * radius,  # MediaPipe's radius, short as at a 30 degree yaw
+        openness=0.8,
+        blink_score=0.0,
+        upper_lid=np.empty((0, 2)),
+        lower_lid=np.empty((0, 2)),
+        vertical_radius_px=0.85 * radius,
+    )
+    # what the search scores best is the ring ...
+    unguarded = fit_limbus_once(frame, replace(eye, vertical_radius_px=None))
+    assert unguarded is not None and unguarded[2] < 0.85 * radius and unguarded[3]
+    # ... which is not an answer when MediaPipe's vertical radius says the iris is bigger
+    guarded = fit_limbus_once(frame, eye)
+    assert guarded is not None and not guarded[3]
+    assert fit_limbus(frame, eye) is None
+    # the limbus itself still is: the same iris without the ring
+    plain = next(iter_frames(_ringed_iris_frame(tmp_path, radius, ring=False)))
+    fit = fit_limbus(plain, eye)
+    assert fit is not None
+    assert np.hypot(fit[0] - 320, fit[1] - 240) < 0.05 * radius and abs(fit[2] / radius - 1) < 0.05
+    assert LIMBUS_MIN_VERTICAL * eye.vertical_radius_px < fit[2]

@@ -93,13 +93,15 @@ def _valid(df: pd.DataFrame) -> pd.DataFrame:
 
 def test_eye_centres_within_2_percent_of_inter_ocular_distance(sim: dict) -> None:
     """Eye centres against the truth, in valid frames: within 2 % of the inter-ocular distance where the
-    camera sees the face within 20 degrees of straight on (the issue's target; measured max 1.5 %).
+    camera sees the face within 20 degrees of straight on (the issue's target; measured max 1.9 % at
+    RENDER_VERSION 4 and INGEST_VERSION 5, where the first sharp frame after a blur that failed its
+    detection's fits is fitted again; 2.8 % before that).
 
     The simulated phone is held on the line from the eyes to the highlight (so the tag photo shows the tag),
     15 degrees below and aside the face even in the middle column. With the head turned 30 degrees the eye
     looks into its corner: the lid corner hides one side of the limbus and the lower lid most of its
     bottom, so the circle is fixed by one arc, and the simulator's flat face (a photo warped to the eyes)
-    is no true 30-degree view for MediaPipe's lids either; there it is 3 %, bounded at 4 %.
+    is no true 30-degree view for MediaPipe's lids either; bounded at 4 % (measured 1.9 %).
     """
     df = _valid(sim["frames"])
     assert len(df) >= 20
@@ -120,9 +122,9 @@ def test_eye_centres_within_2_percent_of_inter_ocular_distance(sim: dict) -> Non
 def test_crop_scale_is_the_truths(sim: dict) -> None:
     """Crops are normalised by the limbus radius: ours follows the truth's wherever the eye is.
 
-    Within 20 degrees of straight on the radius is 0.96-1.08 of the truth's. With the head turned 30 degrees
-    the eye in its corner shows one side of its limbus (see above) and the radius is 0.79-0.96 of the
-    truth's; these bounds are what is measured now."""
+    Within 20 degrees of straight on the radius is 0.94-1.02 of the truth's. With the head turned 30 degrees
+    the eye in its corner shows one side of its limbus (see above) and the radius is 0.87-1.02 of the
+    truth's (0.79-0.96 before RENDER_VERSION 4); the bounds leave room around what is measured."""
     df = _valid(sim["frames"])
     ratio = df.iris_radius_px / df.iris_radius_px_truth
     frontal = df.view_deg < 20
