@@ -50,7 +50,8 @@ from labeling.schema import REASONS
 # 14: a well resolved spot is occluded under a higher share of its usual area (RESOLVED_SPOT_PX)
 # 15: RESOLVED_SPOT_PX 40 -> 50
 # 16: ... only where the eye's spot area is steady over the take (STEADY_SPOT_AREA_MIN, spot_area_steady)
-SCORING_VERSION = 16
+# 17: a narrowed eye's directional contrast is not judged where the frame's other eye finds it sharp
+SCORING_VERSION = 17
 
 # Which thresholds feed each reason (names are protocols.loader.VALIDITY_KEYS); calibration fits these.
 REASON_THRESHOLDS: dict[str, tuple[str, ...]] = {
@@ -337,17 +338,21 @@ def score_crops(
     usually_sharp = col[TAKE_SHARPNESS] >= t["sharpness_min"]
     sharp_take = usually_sharp & ~(rel < t["sharpness_rel_min"])
     floor = np.where(sharp_take, np.nan, col["sharpness"])
+    # An eye narrowed under blur_openness_min shows mostly its lids' long edges, one direction's: their
+    # contrast across directions is no blur where the frame's other eye speaks for it and finds the frame
+    # as sharp as usual (a lowered lid over the spot read 0.70-0.72 against motion_blur_max 0.7 on 35
+    # crops of one paper-protocol take-eye, the other eye sharp)
+    narrow_beside_sharp = (col["openness"] < t["blur_openness_min"]) & (rel >= t["sharpness_rel_min"])
+    directional = np.where(narrow_beside_sharp, np.nan, col["motion_blur"])
     s["motion_blur"] = np.maximum.reduce(
         [
             _min_score(floor, t["sharpness_min"]),
-            _max_score(col["motion_blur"], t["motion_blur_max"]),
+            _max_score(directional, t["motion_blur_max"]),
             _min_score(rel, t["sharpness_rel_min"]),
         ]
     )
     f["motion_blur"] = (
-        (floor < t["sharpness_min"])
-        | (col["motion_blur"] > t["motion_blur_max"])
-        | (rel < t["sharpness_rel_min"])
+        (floor < t["sharpness_min"]) | (directional > t["motion_blur_max"]) | (rel < t["sharpness_rel_min"])
     )
 
     present = col["spot_present"] == 1

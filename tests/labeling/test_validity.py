@@ -145,6 +145,35 @@ def test_a_frame_is_as_sharp_as_its_sharpest_judged_eye():
     assert rel.min() > THR["sharpness_rel_min"]
 
 
+def test_a_narrowed_eyes_lid_edges_beside_a_sharp_eye_are_no_motion_blur():
+    """A lowered lid leaves an eye under blur_openness_min whose edges run mostly along the lids: its
+    directional contrast (``motion_blur``) reads over motion_blur_max. Where the other eye speaks for the
+    frame and finds it as sharp as usual, that is no blur; where it does not (both narrowed, or the frame
+    blurred), the directional measure still counts."""
+    rows = _blurred_take(blurred=(30,))
+    for r in rows:
+        r["openness"] = 0.6
+        r["motion_blur"] = 0.2
+        if r["eye"] == "right" and 10 <= r["frame_index"] <= 20:
+            r["openness"] = 0.9 * THR["blur_openness_min"]
+            r["motion_blur"] = THR["motion_blur_max"] + 0.02
+        if r["eye"] == "right" and r["frame_index"] == 30:
+            r["motion_blur"] = THR["motion_blur_max"] + 0.02
+    table = with_take_measures(_take(rows), THR)
+    frames = table["frame_index"].to_numpy()
+    right = table["eye"].to_numpy(zero_copy_only=False) == "right"
+    flags = score_crops(table, THR).flags[:, REASONS.index("motion_blur")]
+    narrowed = right & (frames >= 10) & (frames <= 20)
+    assert not flags[narrowed].any()
+    assert flags[frames == 30].all()  # the shake: the frame is not sharp, the directional contrast counts
+    # an open eye's directional contrast still counts whatever the other eye says
+    rows_open = [dict(r, openness=0.6) if r["eye"] == "right" else r for r in rows]
+    open_flags = score_crops(with_take_measures(_take(rows_open), THR), THR).flags[
+        :, REASONS.index("motion_blur")
+    ]
+    assert open_flags[narrowed].all()
+
+
 def test_a_blink_on_its_way_does_not_pass_for_a_blur():
     # both eyes narrow together on frames 12-13 (a blink, not yet closed) and lose edges of their own;
     # frame 30 is a real shake with both eyes at their usual opening
