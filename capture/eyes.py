@@ -813,9 +813,11 @@ class EyeFinder:
                 hist.append(eye.radius_px)
                 del hist[:-RADIUS_MEDIAN_OF]
             eyes[name] = eye
-        # Both limbi are the same size and, at a selfie's distance, within a few per cent of one another's
-        # distance from the camera, while a lid squeezes a fit only smaller: each crop takes the larger of the
-        # two eyes' running medians (measured: per-eye radii 0.77-1.07 of the truth; shared 0.9-1.07).
+        # Both limbi are the same size, while a lid squeezes a fit only smaller: each crop takes the larger of
+        # the two eyes' running medians (measured: per-eye radii 0.77-1.07 of the truth; shared 0.9-1.07).
+        # Their distances from the camera differ by a few per cent head-on but by 9-10 % at a 30 degree yaw,
+        # so there one eye's crop is that much off in scale (docs/ingest.md: a per-eye radius from the
+        # depth ratio is the next thing to try).
         shared = max(float(np.median(self.radii[name])) for name in eyes)
         for name, eye in eyes.items():
             openness = eye.openness * eye.radius_px / shared if shared > 0 else eye.openness
