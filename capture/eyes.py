@@ -464,8 +464,8 @@ def fit_limbus_once(
     )
 
 
-# A two-arc circle smaller than this share of MediaPipe's vertical iris semi-axis is an edge inside the iris (a
-# ring of its texture, the pupil's rim), not the limbus: MediaPipe's vertical radius reads 0.81-0.96 of the
+# A two-arc circle smaller than this share of MediaPipe's vertical iris semi-axis is an edge inside the iris
+# (a ring of its texture, the pupil's rim), not the limbus: MediaPipe's vertical radius reads 0.81-0.96 of the
 # truth at every view measured (RENDER_VERSION 4, 4K and 1080p, faces seen from 10-32 degrees), while its
 # radius, which centres the search, reads 1.03-1.19 head-on and 0.82-0.97 at a 30 degree yaw. There the
 # two-arc search's smallest circles (0.85 of MediaPipe's radius, 0.7 of the truth) found such a ring 0.3
@@ -729,9 +729,9 @@ class EyeFinder:
         return found
 
     def _refit_unfitted(self, frame: DecodedFrame, predicted: FrameEyes) -> FrameEyes:
-        """``predicted`` with a limbus fit, on this tracked frame, of each eye whose centre is the face model's
-        own (its fit failed at the last detection, ``fitted`` False) though an earlier detection of the take
-        fitted it, and that eye's tracker restarted there.
+        """``predicted`` with a limbus fit, on this tracked frame, of each eye whose centre is the face
+        model's own (its fit failed at the last detection, ``fitted`` False) though an earlier detection of
+        the take fitted it, and that eye's tracker restarted there.
 
         A detection during a motion blur fails its fits, and the tracker then carries the face model's
         centre onto the sharp frames after it until the next detection (measured on a 1080p take: 2.8 % of
@@ -741,25 +741,30 @@ class EyeFinder:
         the face model's centres throughout, rather than jumping between those and the odd fit that passes
         (on a real face moving at 720p, 3 % of the inter-ocular distance against the known motion).
         """
+        unfitted = [
+            name
+            for name, eye in predicted.eyes.items()
+            if eye.fitted is False and name in self._fitted_eyes and eye.radius_px >= REFINE_MIN_RADIUS_PX
+        ]
+        if not unfitted:  # nearly every tracked frame: nothing to do
+            return predicted
         eyes = dict(predicted.eyes)
-        changed = False
-        prior = max((float(np.median(h)) for h in self.radii.values() if h), default=None)
-        for name, eye in predicted.eyes.items():
-            if (
-                eye.fitted is not False
-                or name not in self._fitted_eyes
-                or eye.radius_px < REFINE_MIN_RADIUS_PX
-            ):
-                continue
+        prior = self._running_radius()
+        for name in unfitted:
+            eye = eyes[name]
             fit = fit_limbus(frame, eye, prior_radius_px=prior)
             if fit is None:
                 continue
             self.stats.refitted += 1
-            changed = True
             eyes[name] = replace(eye, x_px=fit[0], y_px=fit[1], refined=True, fitted=True)
             xs, ys = frame.orientation.to_stored(fit[0], fit[1])
             self.trackers[name] = IrisTracker(frame.luma, xs, ys, eye.radius_px)
-        return replace(predicted, eyes=eyes) if changed else predicted
+        return replace(predicted, eyes=eyes)
+
+    def _running_radius(self) -> float | None:
+        """The larger of the two eyes' running median radii (both limbi are the same size; a lid only
+        squeezes a fit smaller); None before the take's first detection."""
+        return max((float(np.median(h)) for h in self.radii.values() if h), default=None)
 
     def _note_lids(self, found: FrameEyes) -> None:
         """Whether the frames after this detection may be tracked: not while an eye is narrowed, nor while
@@ -787,7 +792,7 @@ class EyeFinder:
         eyes = {}
         # for an eye with one lateral arc hidden: the larger of the two eyes' recent radii (both limbi are the
         # same size, at distances within a few per cent; a fit squeezed by a lid corner only comes out small)
-        prior = max((float(np.median(h)) for h in self.radii.values() if h), default=None)
+        prior = self._running_radius()
         if prior is None:  # the take's first detection: a first fit of both eyes gives the radius
             first = [fit_limbus(frame, e) for e in found.eyes.values()]
             prior = max(
@@ -805,8 +810,8 @@ class EyeFinder:
             elif eye.radius_px >= REFINE_MIN_RADIUS_PX:  # tried and failed (a smaller iris is not tried)
                 eye = replace(eye, fitted=False)
             hist = self.radii[name]
-            # a narrowed eye's radius is no limbus (the lids hide it, MediaPipe's shrinks with them, and its fit
-            # fails): through a blink the running median fell from 1.01 to 0.79 of the truth, and the
+            # a narrowed eye's radius is no limbus (the lids hide it, MediaPipe's shrinks with them, and its
+            # fit fails): through a blink the running median fell from 1.01 to 0.79 of the truth, and the
             # openness it scales read a shut nearer eye 0.30-0.44 open on 4K yaw +30 takes (eye_closed
             # recall 0.942 -> 0.972 on validity_eval's 4K seeds 111-120, 0.968 -> 0.996 at 1080p)
             if eye.openness >= TRACK_MIN_OPENNESS or not hist:
