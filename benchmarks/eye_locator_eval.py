@@ -16,8 +16,9 @@ Both are split by the face's view angle: the angle between the head's forward di
 the eyes to the selfie camera. The simulator's face is a flat photo on the plane through the 3D head's eyes
 and mouth, seen in perspective, which looks like a face up to about 30 degrees; further round, a flat
 picture seen from the side and the rendered eyeballs no longer agree as they would on a real head
-(docs/ingest.md), so that bin says more about the simulator than about the locator. ``--sim DIR --work DIR`` evaluates an existing simulated session and
-its work dir instead (e.g. ``benchmarks/ingest_bench.py``'s 4K take, ingested and labelled).
+(docs/ingest.md), so that bin says more about the simulator than about the locator. ``--sim DIR --work
+DIR`` evaluates an existing simulated session and its work dir instead (e.g. ``benchmarks/ingest_bench.py``'s
+4K take, ingested and labelled).
 
     nice .venv/bin/python benchmarks/eye_locator_eval.py --seeds 11 12 13 [--keep DIR [--reuse]]
 """
