@@ -313,7 +313,27 @@ def fit_limbus(
     circle on the window's border is a direction to search in, not an answer. ``prior_radius_px`` (this
     eye's radius from earlier detections) is the radius used where only one lateral arc is visible. A last
     pass at up to REFINE_FINE_RADIUS_PX, from the passes' circle, places it finer.
+
+    Where that finds nothing on an eye open at least TRACK_MIN_OPENNESS, it runs again without the lid
+    opening: the locator's lids can be as wrong as its centre (below), and the search keeps only circles
+    centred inside them.
     """
+    fit = _fit_limbus_passes(frame, eye, passes, prior_radius_px)
+    if fit is None and eye.upper_lid.size and eye.openness >= TRACK_MIN_OPENNESS:
+        # On faces turned 30 degrees MediaPipe put the farther eye's centre and lids 0.3-0.4 iris radii high,
+        # its lower lid across the pupil: no circle centred between those lids fits, and the eye kept the
+        # face model's centre. Without the lids the same search found that limbus within 0.5 % of the
+        # inter-ocular distance (yaw +30 takes: 52.9 -> 75.3 % of labelled-valid eye-frames within 2 %;
+        # position takes 97.1 -> 97.3 %). A narrowed eye is not tried: its failed fit is the lids'.
+        no_lids = replace(eye, upper_lid=eye.upper_lid[:0], lower_lid=eye.lower_lid[:0])
+        fit = _fit_limbus_passes(frame, no_lids, passes, prior_radius_px)
+    return fit
+
+
+def _fit_limbus_passes(
+    frame: DecodedFrame, eye: EyeState, passes: int, prior_radius_px: float | None
+) -> tuple[float, float, float] | None:
+    """:func:`fit_limbus`'s passes and its finer last pass, for one set of lids."""
     fit = None
     for _ in range(passes):
         again = fit_limbus_once(frame, eye, prior_radius_px)
@@ -647,6 +667,14 @@ def _keep_tracked_where_unrefined(predicted: FrameEyes, found: FrameEyes) -> Fra
     return replace(found, eyes=eyes)
 
 
+def fissure_width_px(eye: EyeState) -> float | None:
+    """Corner-to-corner width of the eye's lid opening (MediaPipe's lid polylines); None without lids."""
+    if eye.upper_lid.size == 0:
+        return None
+    w = float(np.linalg.norm(eye.upper_lid[0] - eye.upper_lid[-1]))
+    return w if w > 0 else None
+
+
 @dataclass
 class FinderStats:
     """How the finder spent its frames, for logs and the benchmark."""
@@ -680,6 +708,10 @@ class EyeFinder:
         self._lids_unsettled = False
         self._last_detection: tuple[int, dict[str, float]] | None = None  # (frame count, openness per eye)
         self._fitted_eyes: set[str] = set()  # eyes a detection of this take has fitted (_refit_unfitted)
+        # radii are kept in units of each eye's fissure width (its last few detections' median) where both
+        # eyes have lids, else in pixels (_width): see _refine
+        self.widths: dict[str, list[float]] = {e: [] for e in EYES}
+        self._per_width: bool | None = None
 
     def locate(self, frame: DecodedFrame) -> FrameEyes:
         """Both eyes of the next frame of the take (frames must come in order)."""
@@ -749,10 +781,9 @@ class EyeFinder:
         if not unfitted:  # nearly every tracked frame: nothing to do
             return predicted
         eyes = dict(predicted.eyes)
-        prior = self._running_radius()
         for name in unfitted:
             eye = eyes[name]
-            fit = fit_limbus(frame, eye, prior_radius_px=prior)
+            fit = fit_limbus(frame, eye, prior_radius_px=self._running_radius(eye))
             if fit is None:
                 continue
             self.stats.refitted += 1
@@ -761,10 +792,20 @@ class EyeFinder:
             self.trackers[name] = IrisTracker(frame.luma, xs, ys, eye.radius_px)
         return replace(predicted, eyes=eyes)
 
-    def _running_radius(self) -> float | None:
-        """The larger of the two eyes' running median radii (both limbi are the same size; a lid only
-        squeezes a fit smaller); None before the take's first detection."""
-        return max((float(np.median(h)) for h in self.radii.values() if h), default=None)
+    def _running_radius(self, eye: EyeState) -> float | None:
+        """``eye``'s radius in pixels from the take's running radii: the larger of the two eyes' running
+        medians (both limbi are the same size; a lid only squeezes a fit smaller) in units of the fissure
+        width, times this eye's width; None before the take's first detection."""
+        shared = max((float(np.median(h)) for h in self.radii.values() if h), default=None)
+        return shared * self._width(eye) if shared is not None else None
+
+    def _width(self, eye: EyeState) -> float:
+        """The unit ``self.radii`` are kept in for ``eye``: the median fissure width of its last few
+        detections, or 1 (pixels) where the take's eyes have no lids."""
+        if not self._per_width:
+            return 1.0
+        hist = self.widths[eye.eye]
+        return (float(np.median(hist)) if hist else fissure_width_px(eye)) or 1.0
 
     def _note_lids(self, found: FrameEyes) -> None:
         """Whether the frames after this detection may be tracked: not while an eye is narrowed, nor while
@@ -790,16 +831,27 @@ class EyeFinder:
         if not found.face_found:
             return found
         eyes = {}
-        # for an eye with one lateral arc hidden: the larger of the two eyes' recent radii (both limbi are the
-        # same size, at distances within a few per cent; a fit squeezed by a lid corner only comes out small)
-        prior = self._running_radius()
-        if prior is None:  # the take's first detection: a first fit of both eyes gives the radius
-            first = [fit_limbus(frame, e) for e in found.eyes.values()]
-            prior = max(
-                [f[2] for f in first if f is not None]
-                + [e.vertical_radius_px or 0.0 for e in found.eyes.values()]
+        if self._per_width is None:
+            self._per_width = all(fissure_width_px(e) for e in found.eyes.values())
+        if self._per_width:
+            for name, eye in found.eyes.items():
+                w = fissure_width_px(eye)
+                if w:
+                    self.widths[name].append(w)
+                    del self.widths[name][:-RADIUS_MEDIAN_OF]
+        first_prior = None  # in self.radii's units
+        if not any(self.radii.values()):  # the take's first detection: a first fit of both eyes gives it
+            first = [(fit_limbus(frame, e), e) for e in found.eyes.values()]
+            first_prior = max(
+                [f[2] / self._width(e) for f, e in first if f is not None]
+                + [(e.vertical_radius_px or 0.0) / self._width(e) for e in found.eyes.values()]
             )
+        # the lid gap in pixels, MediaPipe's openness times its own iris diameter: the openness below is this
+        # gap over the crop's radius, whether or not the fit replaced the radius
+        gaps = {name: 2 * eye.openness * eye.radius_px for name, eye in found.eyes.items()}
         for name, eye in found.eyes.items():
+            # for an eye with one lateral arc hidden (fit_limbus)
+            prior = first_prior * self._width(eye) if first_prior is not None else self._running_radius(eye)
             fit = fit_limbus(frame, eye, prior_radius_px=prior or None)
             if fit is not None:
                 self.stats.refined += 1
@@ -815,18 +867,22 @@ class EyeFinder:
             # openness it scales read a shut nearer eye 0.30-0.44 open on 4K yaw +30 takes (eye_closed
             # recall 0.942 -> 0.972 on validity_eval's 4K seeds 111-120, 0.968 -> 0.996 at 1080p)
             if eye.openness >= TRACK_MIN_OPENNESS or not hist:
-                hist.append(eye.radius_px)
+                hist.append(eye.radius_px / self._width(eye))
                 del hist[:-RADIUS_MEDIAN_OF]
             eyes[name] = eye
         # Both limbi are the same size, while a lid squeezes a fit only smaller: each crop takes the larger of
         # the two eyes' running medians (measured: per-eye radii 0.77-1.07 of the truth; shared 0.9-1.07).
-        # Their distances from the camera differ by a few per cent head-on but by 9-10 % at a 30 degree yaw,
-        # so there one eye's crop is that much off in scale (docs/ingest.md: a per-eye radius from the
-        # depth ratio is the next thing to try).
+        # The eyes' distances from the camera differ by a few per cent head-on but by 9-10 % at a 30 degree
+        # yaw, and so do their sizes in the frame: the radius is kept as a share of each eye's fissure width
+        # (corner to corner, which scales with its distance; its ratio between the eyes read 1.12-1.17
+        # where the limbi's is 1.09-1.11 at 30 degrees, 0.97-1.01 for 1.00-1.02 head-on). Yaw +30 takes:
+        # crop radius 0.97 / 0.89 of the truth (farther / nearer eye) -> 0.98 / 1.02, eye-frames within
+        # 2 % 75.3 -> 79.6 %; position takes 97.3 % either way.
         shared = max(float(np.median(self.radii[name])) for name in eyes)
         for name, eye in eyes.items():
-            openness = eye.openness * eye.radius_px / shared if shared > 0 else eye.openness
-            eyes[name] = replace(eye, radius_px=shared, openness=openness)
+            radius = shared * self._width(eye)
+            openness = gaps[name] / (2 * radius) if radius > 0 else eye.openness
+            eyes[name] = replace(eye, radius_px=radius, openness=openness)
         return replace(found, eyes=eyes)
 
     def _track(self, frame: DecodedFrame) -> FrameEyes | None:

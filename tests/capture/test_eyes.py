@@ -249,3 +249,41 @@ def test_an_edge_inside_the_iris_is_not_taken_for_the_limbus(tmp_path: Path) -> 
     assert fit is not None
     assert np.hypot(fit[0] - 320, fit[1] - 240) < 0.05 * radius and abs(fit[2] / radius - 1) < 0.05
     assert LIMBUS_MIN_VERTICAL * eye.vertical_radius_px < fit[2]
+
+
+def _lids_shifted_up(cx: float, cy: float, radius: float, shift: float) -> tuple[np.ndarray, np.ndarray]:
+    """Lid polylines (corner to corner, 9 points each) of an eye open 0.9 iris radii above and below the
+    centre, the whole opening moved ``shift`` radii up (at 1.2 its lower lid runs along the pupil's top,
+    as MediaPipe's did on the farther eye of simulated faces turned 30 degrees)."""
+    xs = np.linspace(cx - 2.5 * radius, cx + 2.5 * radius, 9)
+    bulge = np.sqrt(np.clip(1 - ((xs - cx) / (2.5 * radius)) ** 2, 0, 1))
+    y0 = cy - shift * radius
+    return np.c_[xs, y0 - 0.9 * radius * bulge], np.c_[xs, y0 + 0.9 * radius * bulge]
+
+
+def test_an_iris_beyond_the_face_models_lids_is_fitted_without_them(tmp_path: Path) -> None:
+    """The lid-weighted search keeps circles whose centre lies inside MediaPipe's lid opening and counts
+    only the arcs inside it. On simulated faces turned 30 degrees MediaPipe put the farther eye's lids and
+    centre 0.3-0.4 iris radii too high, its lower lid across the pupil: that search then found nothing,
+    and the eye kept the face model's centre (0.3 radii off) on most frames. An open eye whose lid-weighted
+    fit fails is fitted again without the lids (before that, this one's fit was None); one narrowed under
+    TRACK_MIN_OPENNESS is not."""
+    radius = 40.0
+    frame = next(iter_frames(_ringed_iris_frame(tmp_path, radius, ring=False)))
+    upper, lower = _lids_shifted_up(320.0, 240.0, radius, shift=1.2)
+    eye = EyeState(
+        eye="right",
+        x_px=322.0,
+        y_px=240.0 - 0.35 * radius,  # the face model's centre, as high as its lids
+        radius_px=radius,
+        openness=0.8,
+        blink_score=0.0,
+        upper_lid=upper,
+        lower_lid=lower,
+        vertical_radius_px=0.9 * radius,
+    )
+    fit = fit_limbus(frame, eye)
+    assert fit is not None
+    assert np.hypot(fit[0] - 320, fit[1] - 240) < 0.05 * radius and abs(fit[2] / radius - 1) < 0.05
+    # a narrowed eye's failed fit stays failed: between its lids there is no limbus to trust
+    assert fit_limbus(frame, replace(eye, openness=0.9 * TRACK_MIN_OPENNESS)) is None

@@ -123,9 +123,20 @@ def test_crop_scale_is_the_truths(sim: dict) -> None:
     """Crops are normalised by the limbus radius: ours follows the truth's wherever the eye is.
 
     Within 20 degrees of straight on the radius is 0.94-1.02 of the truth's. With the head turned 30 degrees
-    the eye in its corner shows one side of its limbus (see above) and the radius is 0.87-1.02 of the
-    truth's (0.79-0.96 before RENDER_VERSION 4); the bounds leave room around what is measured."""
+    the eye in its corner shows one side of its limbus (see above) and the radius is 0.94-0.98 of the
+    truth's (0.87-0.96 while both eyes took one radius, 0.79-0.96 before RENDER_VERSION 4); the bounds
+    leave room around what is measured.
+
+    The two eyes are at different distances (9 % apart at that yaw): each eye's radius follows its own, the
+    ratio of the two within 2.3 % of the truth's (one shared radius: 8.6 % off at the yaw)."""
     df = _valid(sim["frames"])
+    for take, frames in df.groupby("take_id"):
+        both = frames.pivot_table(
+            index="frame_index", columns="eye", values=["iris_radius_px", "iris_radius_px_truth"]
+        ).dropna()
+        ours = both["iris_radius_px"]["right"] / both["iris_radius_px"]["left"]
+        truth = both["iris_radius_px_truth"]["right"] / both["iris_radius_px_truth"]["left"]
+        assert len(both) and (ours / truth).between(0.96, 1.04).all(), (take, (ours / truth).describe())
     ratio = df.iris_radius_px / df.iris_radius_px_truth
     frontal = df.view_deg < 20
     assert ratio[frontal].between(0.92, 1.12).all(), ratio[frontal].describe()
