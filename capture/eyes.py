@@ -327,6 +327,10 @@ def fit_limbus(
         # position takes 97.1 -> 97.3 %). A narrowed eye is not tried: its failed fit is the lids'.
         no_lids = replace(eye, upper_lid=eye.upper_lid[:0], lower_lid=eye.lower_lid[:0])
         fit = _fit_limbus_passes(frame, no_lids, passes, prior_radius_px)
+        if fit is not None and prior_radius_px and fit[2] < LIMBUS_MIN_VERTICAL * prior_radius_px:
+            # smaller than the take's limbus: a circle under a lid that is where MediaPipe put it (on a real
+            # face at 720p, 0.41 open, such a circle sat 0.3 radii up from MediaPipe's centre)
+            fit = None
     return fit
 
 
@@ -846,9 +850,6 @@ class EyeFinder:
                 [f[2] / self._width(e) for f, e in first if f is not None]
                 + [(e.vertical_radius_px or 0.0) / self._width(e) for e in found.eyes.values()]
             )
-        # the lid gap in pixels, MediaPipe's openness times its own iris diameter: the openness below is this
-        # gap over the crop's radius, whether or not the fit replaced the radius
-        gaps = {name: 2 * eye.openness * eye.radius_px for name, eye in found.eyes.items()}
         for name, eye in found.eyes.items():
             # for an eye with one lateral arc hidden (fit_limbus)
             prior = first_prior * self._width(eye) if first_prior is not None else self._running_radius(eye)
@@ -876,12 +877,12 @@ class EyeFinder:
         # yaw, and so do their sizes in the frame: the radius is kept as a share of each eye's fissure width
         # (corner to corner, which scales with its distance; its ratio between the eyes read 1.12-1.17
         # where the limbi's is 1.09-1.11 at 30 degrees, 0.97-1.01 for 1.00-1.02 head-on). Yaw +30 takes:
-        # crop radius 0.97 / 0.89 of the truth (farther / nearer eye) -> 0.98 / 1.02, eye-frames within
-        # 2 % 75.3 -> 79.6 %; position takes 97.3 % either way.
+        # median crop radius 1.04 / 0.95 of the truth (farther / nearer eye) -> 0.99 / 1.03, eye-frames
+        # within 2 % (with fit_limbus's refit without lids) 75.3 -> 82.5 %; position takes 97.3 -> 97.1 %.
         shared = max(float(np.median(self.radii[name])) for name in eyes)
         for name, eye in eyes.items():
             radius = shared * self._width(eye)
-            openness = gaps[name] / (2 * radius) if radius > 0 else eye.openness
+            openness = eye.openness * eye.radius_px / radius if radius > 0 else eye.openness
             eyes[name] = replace(eye, radius_px=radius, openness=openness)
         return replace(found, eyes=eyes)
 

@@ -93,15 +93,16 @@ def _valid(df: pd.DataFrame) -> pd.DataFrame:
 
 def test_eye_centres_within_2_percent_of_inter_ocular_distance(sim: dict) -> None:
     """Eye centres against the truth, in valid frames: within 2 % of the inter-ocular distance where the
-    camera sees the face within 20 degrees of straight on (the issue's target; measured max 1.9 % at
-    RENDER_VERSION 4 and INGEST_VERSION 5, where the first sharp frame after a blur that failed its
-    detection's fits is fitted again; 2.8 % before that).
+    camera sees the face within 20 degrees of straight on (the issue's target; measured max 1.5 % at
+    RENDER_VERSION 4 and INGEST_VERSION 6; 1.9 % at 5, where the first sharp frame after a blur that
+    failed its detection's fits is fitted again; 2.8 % before that).
 
     The simulated phone is held on the line from the eyes to the highlight (so the tag photo shows the tag),
     15 degrees below and aside the face even in the middle column. With the head turned 30 degrees the eye
     looks into its corner: the lid corner hides one side of the limbus and the lower lid most of its
     bottom, so the circle is fixed by one arc, and the simulator's flat face (a photo warped to the eyes)
-    is no true 30-degree view for MediaPipe's lids either; bounded at 4 % (measured 1.9 %).
+    is no true 30-degree view for MediaPipe's lids either; bounded at 4 % (measured 1.5 %; 1.9 % at
+    INGEST_VERSION 5).
     """
     df = _valid(sim["frames"])
     assert len(df) >= 20
