@@ -40,8 +40,8 @@ INGEST_VERSION = "6"  # 2: iris_fitted; 3: a narrowed eye re-detects (eyes.TRACK
 # 4: so do lids still moving (eyes.TRACK_LIDS_MOVING); 5: an unfitted eye is fitted on tracked frames
 # (eyes.EyeFinder._refit_unfitted), a limbus circle is no smaller than eyes.LIMBUS_MIN_VERTICAL, and a
 # narrowed eye's radius stays out of the running median; 6: a failed limbus fit of an open eye is tried
-# without MediaPipe's lids, each eye's radius scales with its fissure width, and a fitted eye's openness is
-# its lid gap over the crop's radius (eyes.fit_limbus, eyes.EyeFinder._refine)
+# without MediaPipe's lids (a lid-free circle under LIMBUS_MIN_VERTICAL of the take's radius is no answer),
+# and each eye's radius scales with its fissure width (eyes.fit_limbus, eyes.EyeFinder._refine)
 FINGERPRINT_KEY = b"ciskit.source_fingerprint"
 
 

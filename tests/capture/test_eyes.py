@@ -267,7 +267,8 @@ def test_an_iris_beyond_the_face_models_lids_is_fitted_without_them(tmp_path: Pa
     centre 0.3-0.4 iris radii too high, its lower lid across the pupil: that search then found nothing,
     and the eye kept the face model's centre (0.3 radii off) on most frames. An open eye whose lid-weighted
     fit fails is fitted again without the lids (before that, this one's fit was None); one narrowed under
-    TRACK_MIN_OPENNESS is not."""
+    TRACK_MIN_OPENNESS is not, and a lid-free circle under LIMBUS_MIN_VERTICAL of the take's radius is no
+    answer (on the real face of the tracking test such a circle sat under the upper lid)."""
     radius = 40.0
     frame = next(iter_frames(_ringed_iris_frame(tmp_path, radius, ring=False)))
     upper, lower = _lids_shifted_up(320.0, 240.0, radius, shift=1.2)
@@ -287,3 +288,6 @@ def test_an_iris_beyond_the_face_models_lids_is_fitted_without_them(tmp_path: Pa
     assert np.hypot(fit[0] - 320, fit[1] - 240) < 0.05 * radius and abs(fit[2] / radius - 1) < 0.05
     # a narrowed eye's failed fit stays failed: between its lids there is no limbus to trust
     assert fit_limbus(frame, replace(eye, openness=0.9 * TRACK_MIN_OPENNESS)) is None
+    # and a lid-free circle smaller than the take's limbus is no answer (a circle under a lid)
+    assert fit_limbus(frame, eye, prior_radius_px=radius / (0.95 * LIMBUS_MIN_VERTICAL)) is None
+    assert fit_limbus(frame, eye, prior_radius_px=radius) is not None
