@@ -879,9 +879,8 @@ class EyeFinder:
         # where the limbi's is 1.09-1.11 at 30 degrees, 0.97-1.01 for 1.00-1.02 head-on). Yaw +30 takes:
         # median crop radius 1.04 / 0.95 of the truth (farther / nearer eye) -> 0.99 / 1.03, eye-frames
         # within 2 % (with fit_limbus's refit without lids) 75.3 -> 82.5 %; position takes 97.3 -> 97.1 %.
-        shared = max(float(np.median(self.radii[name])) for name in eyes)
         for name, eye in eyes.items():
-            radius = shared * self._width(eye)
+            radius = self._running_radius(eye) or 0.0  # every eye's history has a radius by now
             openness = eye.openness * eye.radius_px / radius if radius > 0 else eye.openness
             eyes[name] = replace(eye, radius_px=radius, openness=openness)
         return replace(found, eyes=eyes)
