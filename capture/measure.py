@@ -35,6 +35,8 @@ MIN_BLUR_PX = 20  # fewer pixels than this inside the lid opening: judge the who
 LID_MARGIN_RADII = 0.05  # the spot's peak is searched this far (limbus radii) inside the lid margin
 GLINT_MARGIN_SHARE = 0.6  # a blob with more of its pixels than this on that margin is the tear film's glint
 SPOT_PIECE_GAP = 1.0  # bright blobs this many spot sizes (box side) from the spot are pieces cut off it
+SPOT_PIECE_PEAK = 0.5  # ... whose brightest pixel gets this share of the way from the half-way threshold to
+# the peak (three quarters of the way from the iris level): sclera at 0.78 under a clipped spot does not
 
 
 @dataclass(frozen=True)
@@ -201,8 +203,9 @@ def _find_spot(luma: np.ndarray, lids_crop_px: tuple[np.ndarray, np.ndarray] | N
     diffuse around the eye (sclera, lids, skin): a light's mirror image outshines them, a bright patch of
     iris does not. The spot is the blob above half way from the iris level to the peak around the
     brightest pixel, grown over the whole opening, with the bright pieces close by that a lash or a hair
-    strand cut off it (``spot_hidden`` = the share of their filled convex hull they do not cover); a
-    blob that lies mostly on the lid margin is that glint, not the spot.
+    strand cut off it (nearly as bright as the spot: SPOT_PIECE_PEAK; ``spot_hidden`` = the share of their
+    filled convex hull they do not cover); a blob that lies mostly on the lid margin is that glint, not
+    the spot.
     """
     n = luma.shape[0]
     disc, rho = _geometry(n)
@@ -259,6 +262,14 @@ def _find_spot(luma: np.ndarray, lids_crop_px: tuple[np.ndarray, np.ndarray] | N
     near = (x0s <= bx + bw + gap) & (x1s >= bx - gap) & (y0s <= by + bh + gap) & (y1s >= by - gap)
     near[0] = False
     near &= stats[:, cv2.CC_STAT_AREA] >= 2
+    if np.count_nonzero(near) > 1:
+        # a piece cut off the spot is the light's image too, nearly as bright as the spot; the sclera inside
+        # a limbus circle drawn a few % wide reaches the half-way threshold but not that (1080p seed 113:
+        # it joined a spot near the limbus after a glance and doubled its area, docs/labeling.md)
+        piece_floor = thr + SPOT_PIECE_PEAK * (peak - thr)
+        for k in np.flatnonzero(near):
+            if k != best and float(luma[roi][labels == k].max()) < piece_floor:
+                near[k] = False
     near[best] = True
     blob = near[labels].view(np.uint8)
     ys, xs = np.nonzero(blob)

@@ -81,3 +81,20 @@ def test_a_patch_no_brighter_than_the_skin_is_not_the_spot():
     assert not _measure(img).spot_present
     img[70:76, 40:48] = 0.95  # a real reflection of a light does
     assert _measure(img).spot_present
+
+
+def test_sclera_inside_a_wide_limbus_circle_is_no_piece_of_the_spot():
+    """The limbus circle drawn 12 % wide leaves a crescent of sclera (0.78) inside the search disc: it is
+    above the half-way threshold, but no piece of a spot near that edge (the light's image outshines it)."""
+    img = _eye(spot=None)
+    opening = np.zeros((N, N), np.uint8)
+    cv2.fillPoly(opening, [np.vstack([UPPER, LOWER[::-1]]).round().astype(np.int32)], 1)
+    iris = np.zeros((N, N), np.uint8)
+    cv2.circle(iris, (64, 64), int(0.88 * R), 1, -1)
+    img[(opening == 1) & (iris == 0)] = 0.78
+    img[58:66, 90:100] = 1.0  # the spot, near the iris's right edge after a glance
+    m = _measure(img)
+    assert m.spot_present
+    assert m.spot_area_px == pytest.approx(80, abs=6)
+    assert m.spot_hidden == 0.0
+    assert m.spot_bbox[2] <= 101
