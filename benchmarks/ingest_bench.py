@@ -14,7 +14,10 @@ against the mean of the ffmpeg runs just before and just after it, and the media
 ``--pool K`` (default: the cores), the same for K copies of the take ingested at once, each in its own
 process with ``--pool-threads`` decoder threads (default: ``capture.ingest.POOL_DECODE_THREADS``), as
 ``ciskit ingest`` runs a study: all their frames over the time from the first frame loop's start to the
-last one's end. Run it niced on a quiet machine; it needs a system ffmpeg (``apt-get install ffmpeg``)
+last one's end. With ``--decode-only`` (default on), each codec also times PyAV's decode of the take
+through ingest's own reader (``capture.decode.iter_frames``, the same threads and prefetch) with no work
+on the frames, between ffmpeg runs as well: the ceiling the ingest ratio can reach on these cores. Run it
+niced on a quiet machine; it needs a system ffmpeg (``apt-get install ffmpeg``)
 and says so if missing.
 
     nice python benchmarks/ingest_bench.py --out bench-output/ingest [--duration-s 3] [--crf 18] [--repeats 2]
@@ -95,6 +98,25 @@ print(json.dumps({
 """
 
 
+# Ingest's reader with nothing done to the frames: what decoding alone costs in-process (fresh interpreter,
+# as CHILD).
+DECODE_CHILD = r"""
+import json, resource, sys, time
+sys.path.insert(0, sys.argv[1])
+from capture.crops import DECODE_PREFETCH
+from capture.decode import iter_frames
+def cpu():
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+frames, t0, c0 = 0, None, None
+for frame in iter_frames(sys.argv[2], threads=0, prefetch=DECODE_PREFETCH):
+    if t0 is None:
+        t0, c0 = time.perf_counter(), cpu()
+    frames += 1
+print(json.dumps({"frames": frames, "loop_s": time.perf_counter() - t0, "loop_cpu_s": cpu() - c0}))
+"""
+
+
 # A take whose face the selfie camera sees from ~10 degrees, as in most of a study: in the grid's corner
 # column the simulator's flat face is seen from ~45 degrees and the locator finds no face at all, which
 # would time decoding alone (docs/ingest.md, eye centres)
@@ -163,6 +185,45 @@ def between_ffmpeg_runs(
         before = after
 
 
+def decode_once(video: Path) -> dict:
+    """Ingest's reader over ``video`` in a fresh process, nothing done to the frames."""
+    res = subprocess.run(
+        [sys.executable, "-c", DECODE_CHILD, str(REPO), str(video)], capture_output=True, text=True
+    )
+    lines = [ln for ln in res.stdout.splitlines() if ln.startswith("{")]
+    if res.returncode or not lines:
+        raise RuntimeError(f"decoding {video} failed ({res.returncode}):\n{res.stderr[-3000:]}")
+    return json.loads(lines[-1])
+
+
+def decode_ceiling(video: Path, frames: int, repeats: int, codec: str) -> tuple:
+    """PyAV's decode alone against ffmpeg's: the ratio ingest would reach if its own work were free."""
+    ff, loop, ratios, ff_cpu, cpu = [], [], [], [], []
+    for i, (r, f, f_cpu) in enumerate(
+        between_ffmpeg_runs(video, frames, repeats, partial(decode_once, video))
+    ):
+        ff.append(f)
+        ff_cpu.append(f_cpu)
+        loop.append(r["frames"] / r["loop_s"])
+        cpu.append(1000 * r["loop_cpu_s"] / r["frames"])
+        ratios.append(loop[-1] / f)
+        print(
+            f"  decode only, run {i + 1}: ffmpeg {f:6.1f} fps | ingest's reader, no work {loop[-1]:6.1f} fps | "
+            f"ratio {ratios[-1]:.3f} | CPU per frame: ffmpeg {f_cpu:.1f} ms, reader {cpu[-1]:.1f} ms",
+            flush=True,
+        )
+    med = statistics.median
+    return (
+        f"{codec} decode",
+        med(ff),
+        med(loop),
+        float("nan"),
+        med(ratios),
+        med(ff_cpu) / med(cpu),
+        float("nan"),
+    )
+
+
 def ingest_once(session: Path, work: Path, every_n: int, threads: int = 0) -> dict:
     (out,) = ingest_concurrently(session, [work], every_n, threads)
     return out
@@ -222,6 +283,12 @@ def main() -> int:
         "--hevc-bitrate",
         default="50M",
         help="also measure the H.264 take re-encoded to HEVC Main10 HLG at this bitrate ('' to skip)",
+    )
+    ap.add_argument(
+        "--decode-only",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="also time ingest's reader with no work on the frames: the ratio's ceiling on these cores",
     )
     ap.add_argument(
         "--pool",
@@ -290,6 +357,8 @@ def main() -> int:
         summary.append(
             (codec, med(ff), med(loop), med(take), med(ratios), med(ff_cpu) / med(in_cpu), max(rss))
         )
+        if args.decode_only:
+            summary.append(decode_ceiling(video, frames, args.repeats, codec))
         if args.pool > 1:
             summary.append(pooled(args, codec, session, video, frames))
         time.sleep(1)
@@ -297,7 +366,8 @@ def main() -> int:
         summary.append(long_take_rss(args, f"hevc@{args.hevc_bitrate}"))
     print(
         "\ncodec       ffmpeg_fps  ingest_loop_fps  ingest_take_fps  ratio  cpu_ratio  peak_rss_mb"
-        "   (medians; ratio: of the per-run ratios, target >= 0.9; cpu_ratio = ffmpeg CPU / ingest CPU per frame)"
+        "   (medians; ratio: of the per-run ratios, target >= 0.9; cpu_ratio = ffmpeg CPU / ingest CPU per frame;"
+        " 'decode': ingest's reader alone, the ceiling)"
     )
     for codec, f, lp, tk, ratio, cpu_ratio, rss_mb in summary:
         print(
