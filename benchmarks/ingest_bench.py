@@ -16,7 +16,9 @@ process with ``--pool-threads`` decoder threads (default: ``capture.ingest.POOL_
 ``ciskit ingest`` runs a study: all their frames over the time from the first frame loop's start to the
 last one's end. With ``--decode-only`` (default on), each codec also times PyAV's decode of the take
 through ingest's own reader (``capture.decode.iter_frames``, the same threads and prefetch) with no work
-on the frames, between ffmpeg runs as well: the ceiling the ingest ratio can reach on these cores. Run it
+on the frames, between ffmpeg runs as well: the ceiling the ingest ratio can reach on these cores; and
+with ``--stages`` (default on) it prints, from one more run, each stage's CPU a frame (measurements,
+JPEG, crop cutting, the eye locator and its limbus fits, MediaPipe). Run it
 niced on a quiet machine; it needs a system ffmpeg (``apt-get install ffmpeg``)
 and says so if missing.
 
@@ -114,6 +116,50 @@ for frame in iter_frames(sys.argv[2], threads=0, prefetch=DECODE_PREFETCH):
         t0, c0 = time.perf_counter(), cpu()
     frames += 1
 print(json.dumps({"frames": frames, "loop_s": time.perf_counter() - t0, "loop_cpu_s": cpu() - c0}))
+"""
+
+
+# Where ingest's CPU goes, stage by stage: capture.crops.crop_video on the take with its stages wrapped in
+# per-thread CPU clocks (time.thread_time: the stage's own thread only, so the decoder's threads and
+# MediaPipe's are not in it; MediaPipe's inference is counted as the main thread's wall time while it
+# waits in FaceLocator.detect). The wrappers change no result; they add ~1 us a call.
+STAGES_CHILD = r"""
+import collections, json, resource, sys, time
+sys.path.insert(0, sys.argv[1])
+import capture.crops as crops
+import capture.eyes as eyes
+cpu_s = collections.defaultdict(float)
+def on_cpu(name, fn):
+    def timed(*a, **k):
+        t = time.thread_time()
+        try:
+            return fn(*a, **k)
+        finally:
+            cpu_s[name] += time.thread_time() - t
+    return timed
+def on_wall(name, fn):
+    def timed(*a, **k):
+        t = time.perf_counter()
+        try:
+            return fn(*a, **k)
+        finally:
+            cpu_s[name] += time.perf_counter() - t
+    return timed
+crops.measure_crop = on_cpu("measure_crop (2 crops)", crops.measure_crop)
+crops.encode_crop = on_cpu("JPEG (2 crops)", crops.encode_crop)
+crops.cut_crop = on_cpu("cut_crop (2 crops)", crops.cut_crop)
+eyes.fit_limbus_once = on_cpu("limbus fit passes", eyes.fit_limbus_once)
+eyes.EyeFinder.locate = on_cpu("eye locator, main thread (fits included)", eyes.EyeFinder.locate)
+eyes.FaceLocator.detect = on_wall("MediaPipe + BlazeFace (wall, main thread waits)", eyes.FaceLocator.detect)
+crops.shared_locator(None)
+def process_cpu():
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+t0, c0 = time.perf_counter(), process_cpu()
+rows = crops.crop_video(sys.argv[2], "take", "session", every_n=int(sys.argv[3]))
+wall, cpu = time.perf_counter() - t0, process_cpu() - c0
+print(json.dumps({"frames": rows.frames, "wall_s": wall, "cpu_s": cpu, "stages_s": cpu_s,
+                  "detections": rows.finder_stats.detections}))
 """
 
 
@@ -224,6 +270,26 @@ def decode_ceiling(video: Path, frames: int, repeats: int, codec: str) -> tuple:
     )
 
 
+def stage_profile(video: Path, every_n: int) -> None:
+    """Print where one ingest of ``video`` spends its CPU, per frame (:data:`STAGES_CHILD`)."""
+    res = subprocess.run(
+        [sys.executable, "-c", STAGES_CHILD, str(REPO), str(video), str(every_n)],
+        capture_output=True,
+        text=True,
+    )
+    lines = [ln for ln in res.stdout.splitlines() if ln.startswith("{")]
+    if res.returncode or not lines:
+        raise RuntimeError(f"stage profile of {video} failed ({res.returncode}):\n{res.stderr[-3000:]}")
+    r = json.loads(lines[-1])
+    n = r["frames"]
+    print(
+        f"  stages, ms of CPU a frame ({n} frames, {r['detections']} detections; process "
+        f"{1000 * r['cpu_s'] / n:.1f} ms CPU, {1000 * r['wall_s'] / n:.1f} ms wall a frame):"
+    )
+    for name, sec in sorted(r["stages_s"].items(), key=lambda kv: -kv[1]):
+        print(f"    {name:48s} {1000 * sec / n:6.2f}")
+
+
 def ingest_once(session: Path, work: Path, every_n: int, threads: int = 0) -> dict:
     (out,) = ingest_concurrently(session, [work], every_n, threads)
     return out
@@ -289,6 +355,12 @@ def main() -> int:
         action=argparse.BooleanOptionalAction,
         default=True,
         help="also time ingest's reader with no work on the frames: the ratio's ceiling on these cores",
+    )
+    ap.add_argument(
+        "--stages",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="also print where ingest's CPU goes, stage by stage, on one more run of the take",
     )
     ap.add_argument(
         "--pool",
@@ -359,6 +431,8 @@ def main() -> int:
         )
         if args.decode_only:
             summary.append(decode_ceiling(video, frames, args.repeats, codec))
+        if args.stages:
+            stage_profile(video, args.every_n)
         if args.pool > 1:
             summary.append(pooled(args, codec, session, video, frames))
         time.sleep(1)
