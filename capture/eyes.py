@@ -270,6 +270,11 @@ def small_copy(frame: DecodedFrame, side_px: int = DETECT_SIDE_PX) -> np.ndarray
     return np.ascontiguousarray(frame.orientation.rotate(rgb))
 
 
+# A lid-free limbus fit (fit_limbus) further sideways than this from the locator's centre, in the locator's
+# radii, is no answer: MediaPipe misplaces a turned face's farther eye up or down, which that refit mends, not
+# sideways (4K yaw +30 pose takes without events: 82.5 -> 85.2 % of labelled-valid eye-frames within 2 %
+# of the inter-ocular distance; position takes and the 1080p sets unchanged).
+LIDFREE_MAX_SHIFT_X = 0.5
 REFINE_MIN_RADIUS_PX = 8.0  # below this the limbus is too few pixels to fit; keep the locator's estimate
 REFINE_MIN_STEP = 0.06  # the limbus step must be at least this share of the patch's contrast (p90 - p10):
 # clean limbi measured 0.08-0.28, blurred or closed eyes 0.03-0.065 (simulated 1080p and 4K takes)
@@ -330,6 +335,11 @@ def fit_limbus(
         if fit is not None and prior_radius_px and fit[2] < LIMBUS_MIN_VERTICAL * prior_radius_px:
             # smaller than the take's limbus: a circle under a lid that is where MediaPipe put it (on a real
             # face at 720p, 0.41 open, such a circle sat 0.3 radii up from MediaPipe's centre)
+            fit = None
+        elif fit is not None and abs(fit[0] - eye.x_px) > LIDFREE_MAX_SHIFT_X * eye.radius_px:
+            # MediaPipe misplaces a turned face's farther eye up or down, not sideways; a lid-free circle far
+            # to one side has put one arc on the pupil's rim and the other beyond the iris (4K yaw +30,
+            # seed 116: 0.79 radii from MediaPipe's centre, 0.54 from the truth)
             fit = None
     return fit
 

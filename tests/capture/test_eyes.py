@@ -9,6 +9,7 @@ import cv2
 import numpy as np
 import pytest
 
+import capture.eyes as eyes_module
 from capture.decode import iter_frames
 from capture.eyes import (
     LIMBUS_MIN_VERTICAL,
@@ -291,3 +292,38 @@ def test_an_iris_beyond_the_face_models_lids_is_fitted_without_them(tmp_path: Pa
     # and a lid-free circle smaller than the take's limbus is no answer (a circle under a lid)
     assert fit_limbus(frame, eye, prior_radius_px=radius / (0.95 * LIMBUS_MIN_VERTICAL)) is None
     assert fit_limbus(frame, eye, prior_radius_px=radius) is not None
+
+
+def test_a_lid_free_circle_far_to_the_side_of_the_face_model_is_no_answer(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """MediaPipe misplaces a turned face's farther eye up or down, which the refit without lids mends; a
+    lid-free circle more than LIDFREE_MAX_SHIFT_X radii to the side of its centre is no answer (on a 4K
+    yaw +30 take the refit put one arc on the pupil's rim and the other beyond the iris, 0.8 radii to the
+    side of MediaPipe's centre and 0.54 from the truth)."""
+    radius = 40.0
+    frame = next(iter_frames(_ringed_iris_frame(tmp_path, radius, ring=False)))
+
+    def face_model_eye(side_radii: float) -> EyeState:
+        """MediaPipe's eye as in the test above (lids and centre too high), moved ``side_radii`` sideways."""
+        cx = 320.0 + side_radii * radius
+        upper, lower = _lids_shifted_up(cx, 240.0, radius, shift=1.2)
+        return EyeState(
+            eye="right",
+            x_px=cx,
+            y_px=240.0 - 0.35 * radius,
+            radius_px=radius,
+            openness=0.8,
+            blink_score=0.0,
+            upper_lid=upper,
+            lower_lid=lower,
+            vertical_radius_px=0.9 * radius,
+        )
+
+    # a centre 0.4 radii to the side (and as high as its lids) is mended: the limbus is found ...
+    eye = face_model_eye(0.4)
+    fit = fit_limbus(frame, eye)
+    assert fit is not None and np.hypot(fit[0] - 320, fit[1] - 240) < 0.05 * radius
+    # ... but where that is further sideways than LIDFREE_MAX_SHIFT_X allows, it is no answer
+    monkeypatch.setattr(eyes_module, "LIDFREE_MAX_SHIFT_X", 0.3)
+    assert fit_limbus(frame, eye) is None
