@@ -275,6 +275,13 @@ def small_copy(frame: DecodedFrame, side_px: int = DETECT_SIDE_PX) -> np.ndarray
 # sideways (4K yaw +30 pose takes without events: 82.5 -> 85.2 % of labelled-valid eye-frames within 2 %
 # of the inter-ocular distance; position takes and the 1080p sets unchanged).
 LIDFREE_MAX_SHIFT_X = 0.5
+# A fit between the locator's lids that lands further up or down than this from its centre (locator radii)
+# says the locator misplaced the eye, lids and centre together, and those lids then bend the fit: it is tried
+# again without them (fit_limbus). On a 4K yaw +30 take MediaPipe put the farther eye 0.27 radii high and
+# the fit between its lids slid 0.27 radii low; without them it lands 0.06 radii from the truth. Yaw +30
+# pose takes, 4K without events: 85.2 -> 88.3 % of labelled-valid eye-frames within 2 %; 1080p 74.2 ->
+# 76.2 %; position takes unchanged.
+LIDS_DOUBT_SHIFT_Y = 0.4
 REFINE_MIN_RADIUS_PX = 8.0  # below this the limbus is too few pixels to fit; keep the locator's estimate
 REFINE_MIN_STEP = 0.06  # the limbus step must be at least this share of the patch's contrast (p90 - p10):
 # clean limbi measured 0.08-0.28, blurred or closed eyes 0.03-0.065 (simulated 1080p and 4K takes)
@@ -319,12 +326,17 @@ def fit_limbus(
     eye's radius from earlier detections) is the radius used where only one lateral arc is visible. A last
     pass at up to REFINE_FINE_RADIUS_PX, from the passes' circle, places it finer.
 
-    Where that finds nothing on an eye open at least TRACK_MIN_OPENNESS, it runs again without the lid
-    opening: the locator's lids can be as wrong as its centre (below), and the search keeps only circles
-    centred inside them.
+    Where that finds nothing on an eye open at least TRACK_MIN_OPENNESS, or a circle more than
+    LIDS_DOUBT_SHIFT_Y radii up or down from the locator's centre, it runs again without the lid opening:
+    the locator's lids can be as wrong as its centre (below), and the search keeps only circles centred
+    inside them.
     """
     fit = _fit_limbus_passes(frame, eye, passes, prior_radius_px)
-    if fit is None and eye.upper_lid.size and eye.openness >= TRACK_MIN_OPENNESS:
+    # a fit far up or down from the locator's centre doubts the locator's lids too (LIDS_DOUBT_SHIFT_Y): the
+    # lid-free fit below replaces it where that passes its own checks
+    doubt = fit is not None and abs(fit[1] - eye.y_px) > LIDS_DOUBT_SHIFT_Y * eye.radius_px
+    if (fit is None or doubt) and eye.upper_lid.size and eye.openness >= TRACK_MIN_OPENNESS:
+        lid_fit = fit
         # On faces turned 30 degrees MediaPipe put the farther eye's centre and lids 0.3-0.4 iris radii high,
         # its lower lid across the pupil: no circle centred between those lids fits, and the eye kept the
         # face model's centre. Without the lids the same search found that limbus within 0.5 % of the
@@ -341,6 +353,8 @@ def fit_limbus(
             # to one side has put one arc on the pupil's rim and the other beyond the iris (4K yaw +30,
             # seed 116: 0.79 radii from MediaPipe's centre, 0.54 from the truth)
             fit = None
+        if fit is None:
+            fit = lid_fit
     return fit
 
 

@@ -36,14 +36,15 @@ from protocols import PlannedTake, Protocol, atomic_path, load_protocol
 
 log = logging.getLogger(__name__)
 
-INGEST_VERSION = "8"  # 2: iris_fitted; 3: a narrowed eye re-detects (eyes.TRACK_MIN_OPENNESS);
+INGEST_VERSION = "9"  # 2: iris_fitted; 3: a narrowed eye re-detects (eyes.TRACK_MIN_OPENNESS);
 # 4: so do lids still moving (eyes.TRACK_LIDS_MOVING); 5: an unfitted eye is fitted on tracked frames
 # (eyes.EyeFinder._refit_unfitted), a limbus circle is no smaller than eyes.LIMBUS_MIN_VERTICAL, and a
 # narrowed eye's radius stays out of the running median; 6: a failed limbus fit of an open eye is tried
 # without MediaPipe's lids (a lid-free circle under LIMBUS_MIN_VERTICAL of the take's radius is no answer),
 # and each eye's radius scales with its fissure width (eyes.fit_limbus, eyes.EyeFinder._refine); 7: a bright
 # blob is a piece of the spot only if it is nearly as bright as the spot (measure.SPOT_PIECE_PEAK); 8: a
-# lid-free limbus fit far to the side of the face model's centre is no answer (eyes.LIDFREE_MAX_SHIFT_X)
+# lid-free limbus fit far to the side of the face model's centre is no answer (eyes.LIDFREE_MAX_SHIFT_X); 9:
+# a fit with the lids far above or below it is tried again without them (eyes.LIDS_DOUBT_SHIFT_Y)
 FINGERPRINT_KEY = b"ciskit.source_fingerprint"
 
 

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import pyarrow.parquet as pq
 import pytest
 
 import capture.eyes as eyes_module
@@ -327,3 +328,35 @@ def test_a_lid_free_circle_far_to_the_side_of_the_face_model_is_no_answer(
     # ... but where that is further sideways than LIDFREE_MAX_SHIFT_X allows, it is no answer
     monkeypatch.setattr(eyes_module, "LIDFREE_MAX_SHIFT_X", 0.3)
     assert fit_limbus(frame, eye) is None
+
+
+def test_the_farther_eye_of_a_turned_face_is_fitted_where_its_lids_mislead(
+    tmp_path: Path, locator: FaceLocator
+) -> None:
+    """A simulated face turned 30 degrees (4K): MediaPipe puts the farther eye's centre and lids 0.27 radii
+    high, and the fit between those lids then slides 0.27 radii low. A fit with the lids that lands more
+    than LIDS_DOUBT_SHIFT_Y radii up or down from the face model's centre is tried again without them,
+    which finds the limbus."""
+    from ciskit.cli import main
+
+    take = "D2-r2c2-t1-y+30-p+00"
+    out = tmp_path / "sim"
+    args = ["simulate", "demo", "--takes", take, "--width", "3840", "--height", "2160", "--duration-s", "0.1"]
+    args += [
+        "--blur-rate",
+        "0",
+        "--blink-rate",
+        "0",
+        "--occlusion-rate",
+        "0",
+        "--seed",
+        "111",
+        "--out",
+        str(out),
+    ]
+    assert main(args) == 0
+    truth = pq.read_table(out / "truth" / "S01-D2" / f"{take}.parquet").to_pandas()
+    t = truth[(truth.frame_index == 0) & (truth.eye == "left")].iloc[0]
+    found = EyeFinder(locator).locate(next(iter_frames(out / "S01-D2" / "videos" / f"{take}.mp4")))
+    eye = found.eyes["left"]
+    assert np.hypot(eye.x_px - t.iris_x_px, eye.y_px - t.iris_y_px) < 0.02 * t.inter_ocular_px
