@@ -129,28 +129,21 @@ sys.path.insert(0, sys.argv[1])
 import capture.crops as crops
 import capture.eyes as eyes
 cpu_s = collections.defaultdict(float)
-def on_cpu(name, fn):
-    def timed(*a, **k):
-        t = time.thread_time()
+def timed(clock, name, fn):
+    def wrapper(*a, **k):
+        t = clock()
         try:
             return fn(*a, **k)
         finally:
-            cpu_s[name] += time.thread_time() - t
-    return timed
-def on_wall(name, fn):
-    def timed(*a, **k):
-        t = time.perf_counter()
-        try:
-            return fn(*a, **k)
-        finally:
-            cpu_s[name] += time.perf_counter() - t
-    return timed
-crops.measure_crop = on_cpu("measure_crop (2 crops)", crops.measure_crop)
-crops.encode_crop = on_cpu("JPEG (2 crops)", crops.encode_crop)
-crops.cut_crop = on_cpu("cut_crop (2 crops)", crops.cut_crop)
-eyes.fit_limbus_once = on_cpu("limbus fit passes", eyes.fit_limbus_once)
-eyes.EyeFinder.locate = on_cpu("eye locator, main thread (fits included)", eyes.EyeFinder.locate)
-eyes.FaceLocator.detect = on_wall("MediaPipe + BlazeFace (wall, main thread waits)", eyes.FaceLocator.detect)
+            cpu_s[name] += clock() - t
+    return wrapper
+on_cpu, wall = time.thread_time, time.perf_counter
+crops.measure_crop = timed(on_cpu, "measure_crop (2 crops)", crops.measure_crop)
+crops.encode_crop = timed(on_cpu, "JPEG (2 crops)", crops.encode_crop)
+crops.cut_crop = timed(on_cpu, "cut_crop (2 crops)", crops.cut_crop)
+eyes.fit_limbus_once = timed(on_cpu, "limbus fit passes", eyes.fit_limbus_once)
+eyes.EyeFinder.locate = timed(on_cpu, "eye locator, main thread (fits included)", eyes.EyeFinder.locate)
+eyes.FaceLocator.detect = timed(wall, "MediaPipe + BlazeFace (wall, main thread waits)", eyes.FaceLocator.detect)
 crops.shared_locator(None)
 def process_cpu():
     r = resource.getrusage(resource.RUSAGE_SELF)

@@ -263,6 +263,23 @@ def _lids_shifted_up(cx: float, cy: float, radius: float, shift: float) -> tuple
     return np.c_[xs, y0 - 0.9 * radius * bulge], np.c_[xs, y0 + 0.9 * radius * bulge]
 
 
+def _eye_placed_high(x_px: float, lids_x_px: float, radius: float) -> EyeState:
+    """The face model's eye over the iris at (320, 240): its lids 1.2 radii too high (about ``lids_x_px``,
+    :func:`_lids_shifted_up`) and its centre, at ``x_px``, 0.35 radii too high."""
+    upper, lower = _lids_shifted_up(lids_x_px, 240.0, radius, shift=1.2)
+    return EyeState(
+        eye="right",
+        x_px=x_px,
+        y_px=240.0 - 0.35 * radius,
+        radius_px=radius,
+        openness=0.8,
+        blink_score=0.0,
+        upper_lid=upper,
+        lower_lid=lower,
+        vertical_radius_px=0.9 * radius,
+    )
+
+
 def test_an_iris_beyond_the_face_models_lids_is_fitted_without_them(tmp_path: Path) -> None:
     """The lid-weighted search keeps circles whose centre lies inside MediaPipe's lid opening and counts
     only the arcs inside it. On simulated faces turned 30 degrees MediaPipe put the farther eye's lids and
@@ -273,18 +290,7 @@ def test_an_iris_beyond_the_face_models_lids_is_fitted_without_them(tmp_path: Pa
     answer (on the real face of the tracking test such a circle sat under the upper lid)."""
     radius = 40.0
     frame = next(iter_frames(_ringed_iris_frame(tmp_path, radius, ring=False)))
-    upper, lower = _lids_shifted_up(320.0, 240.0, radius, shift=1.2)
-    eye = EyeState(
-        eye="right",
-        x_px=322.0,
-        y_px=240.0 - 0.35 * radius,  # the face model's centre, as high as its lids
-        radius_px=radius,
-        openness=0.8,
-        blink_score=0.0,
-        upper_lid=upper,
-        lower_lid=lower,
-        vertical_radius_px=0.9 * radius,
-    )
+    eye = _eye_placed_high(322.0, 320.0, radius)
     fit = fit_limbus(frame, eye)
     assert fit is not None
     assert np.hypot(fit[0] - 320, fit[1] - 240) < 0.05 * radius and abs(fit[2] / radius - 1) < 0.05
@@ -304,25 +310,8 @@ def test_a_lid_free_circle_far_to_the_side_of_the_face_model_is_no_answer(
     side of MediaPipe's centre and 0.54 from the truth)."""
     radius = 40.0
     frame = next(iter_frames(_ringed_iris_frame(tmp_path, radius, ring=False)))
-
-    def face_model_eye(side_radii: float) -> EyeState:
-        """MediaPipe's eye as in the test above (lids and centre too high), moved ``side_radii`` sideways."""
-        cx = 320.0 + side_radii * radius
-        upper, lower = _lids_shifted_up(cx, 240.0, radius, shift=1.2)
-        return EyeState(
-            eye="right",
-            x_px=cx,
-            y_px=240.0 - 0.35 * radius,
-            radius_px=radius,
-            openness=0.8,
-            blink_score=0.0,
-            upper_lid=upper,
-            lower_lid=lower,
-            vertical_radius_px=0.9 * radius,
-        )
-
     # a centre 0.4 radii to the side (and as high as its lids) is mended: the limbus is found ...
-    eye = face_model_eye(0.4)
+    eye = _eye_placed_high(320.0 + 0.4 * radius, 320.0 + 0.4 * radius, radius)
     fit = fit_limbus(frame, eye)
     assert fit is not None and np.hypot(fit[0] - 320, fit[1] - 240) < 0.05 * radius
     # ... but where that is further sideways than LIDFREE_MAX_SHIFT_X allows, it is no answer
