@@ -47,10 +47,20 @@ from capture.ingest import POOL_DECODE_THREADS  # noqa: E402
 
 T = TypeVar("T")
 
-# Runs in a fresh interpreter so its peak RSS is the take's alone (imports included, ~65 MB of it).
-CHILD = r"""
+# What every child script below starts with: the repository on the path (argv[1]) and the process's CPU
+# clock (user + system, all threads).
+CHILD_HEAD = r"""
 import json, resource, sys, time
 sys.path.insert(0, sys.argv[1])
+def cpu():
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+"""
+
+# Runs in a fresh interpreter so its peak RSS is the take's alone (imports included, ~65 MB of it).
+CHILD = (
+    CHILD_HEAD
+    + r"""
 import capture.crops as crops
 from capture import IngestOptions, ingest_take, plan_ingest
 session, work, every_n, threads = sys.argv[2], sys.argv[3], int(sys.argv[4]), int(sys.argv[5])
@@ -65,9 +75,6 @@ if len(sys.argv) > 7:  # concurrent runs start their frame loops together: wait 
         time.sleep(0.01)
 marks = {}
 real_iter = crops.iter_frames
-def cpu():
-    r = resource.getrusage(resource.RUSAGE_SELF)
-    return r.ru_utime + r.ru_stime
 def counting_iter(*a, **k):
     t0 = None
     for i, f in enumerate(real_iter(*a, **k)):
@@ -98,18 +105,16 @@ print(json.dumps({
     "rss_60_mb": marks.get("rss_60_mb"), "rss_peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
 }))
 """
+)
 
 
 # Ingest's reader with nothing done to the frames: what decoding alone costs in-process (fresh interpreter,
 # as CHILD).
-DECODE_CHILD = r"""
-import json, resource, sys, time
-sys.path.insert(0, sys.argv[1])
+DECODE_CHILD = (
+    CHILD_HEAD
+    + r"""
 from capture.crops import DECODE_PREFETCH
 from capture.decode import iter_frames
-def cpu():
-    r = resource.getrusage(resource.RUSAGE_SELF)
-    return r.ru_utime + r.ru_stime
 frames, t0, c0 = 0, None, None
 for frame in iter_frames(sys.argv[2], threads=0, prefetch=DECODE_PREFETCH):
     if t0 is None:
@@ -117,15 +122,17 @@ for frame in iter_frames(sys.argv[2], threads=0, prefetch=DECODE_PREFETCH):
     frames += 1
 print(json.dumps({"frames": frames, "loop_s": time.perf_counter() - t0, "loop_cpu_s": cpu() - c0}))
 """
+)
 
 
 # Where ingest's CPU goes, stage by stage: capture.crops.crop_video on the take with its stages wrapped in
 # per-thread CPU clocks (time.thread_time: the stage's own thread only, so the decoder's threads and
 # MediaPipe's are not in it; MediaPipe's inference is counted as the main thread's wall time while it
 # waits in FaceLocator.detect). The wrappers change no result; they add ~1 us a call.
-STAGES_CHILD = r"""
-import collections, json, resource, sys, time
-sys.path.insert(0, sys.argv[1])
+STAGES_CHILD = (
+    CHILD_HEAD
+    + r"""
+import collections
 import capture.crops as crops
 import capture.eyes as eyes
 cpu_s = collections.defaultdict(float)
@@ -145,15 +152,13 @@ eyes.fit_limbus_once = timed(on_cpu, "limbus fit passes", eyes.fit_limbus_once)
 eyes.EyeFinder.locate = timed(on_cpu, "eye locator, main thread (fits included)", eyes.EyeFinder.locate)
 eyes.FaceLocator.detect = timed(wall, "MediaPipe + BlazeFace (wall, main thread waits)", eyes.FaceLocator.detect)
 crops.shared_locator(None)
-def process_cpu():
-    r = resource.getrusage(resource.RUSAGE_SELF)
-    return r.ru_utime + r.ru_stime
-t0, c0 = time.perf_counter(), process_cpu()
+t0, c0 = time.perf_counter(), cpu()
 rows = crops.crop_video(sys.argv[2], "take", "session", every_n=int(sys.argv[3]))
-wall, cpu = time.perf_counter() - t0, process_cpu() - c0
-print(json.dumps({"frames": rows.frames, "wall_s": wall, "cpu_s": cpu, "stages_s": cpu_s,
+wall, cpu_total = time.perf_counter() - t0, cpu() - c0
+print(json.dumps({"frames": rows.frames, "wall_s": wall, "cpu_s": cpu_total, "stages_s": cpu_s,
                   "detections": rows.finder_stats.detections}))
 """
+)
 
 
 # A take whose face the selfie camera sees from ~10 degrees, as in most of a study: in the grid's corner
@@ -224,15 +229,25 @@ def between_ffmpeg_runs(
         before = after
 
 
+def child_result(what: str, returncode: int, stdout: str, stderr: str) -> dict:
+    """The JSON line a child script printed last; raises, with the tail of its stderr, if it failed."""
+    lines = [ln for ln in stdout.splitlines() if ln.startswith("{")]
+    if returncode or not lines:
+        raise RuntimeError(f"{what} failed ({returncode}):\n{stderr[-3000:]}")
+    return json.loads(lines[-1])
+
+
+def run_child(what: str, script: str, *args: object) -> dict:
+    """``script`` in a fresh interpreter with the repository and ``args`` as its arguments: its result."""
+    res = subprocess.run(
+        [sys.executable, "-c", script, str(REPO), *map(str, args)], capture_output=True, text=True
+    )
+    return child_result(what, res.returncode, res.stdout, res.stderr)
+
+
 def decode_once(video: Path) -> dict:
     """Ingest's reader over ``video`` in a fresh process, nothing done to the frames."""
-    res = subprocess.run(
-        [sys.executable, "-c", DECODE_CHILD, str(REPO), str(video)], capture_output=True, text=True
-    )
-    lines = [ln for ln in res.stdout.splitlines() if ln.startswith("{")]
-    if res.returncode or not lines:
-        raise RuntimeError(f"decoding {video} failed ({res.returncode}):\n{res.stderr[-3000:]}")
-    return json.loads(lines[-1])
+    return run_child(f"decoding {video}", DECODE_CHILD, video)
 
 
 def decode_ceiling(video: Path, frames: int, repeats: int, codec: str) -> tuple:
@@ -265,15 +280,7 @@ def decode_ceiling(video: Path, frames: int, repeats: int, codec: str) -> tuple:
 
 def stage_profile(video: Path, every_n: int) -> None:
     """Print where one ingest of ``video`` spends its CPU, per frame (:data:`STAGES_CHILD`)."""
-    res = subprocess.run(
-        [sys.executable, "-c", STAGES_CHILD, str(REPO), str(video), str(every_n)],
-        capture_output=True,
-        text=True,
-    )
-    lines = [ln for ln in res.stdout.splitlines() if ln.startswith("{")]
-    if res.returncode or not lines:
-        raise RuntimeError(f"stage profile of {video} failed ({res.returncode}):\n{res.stderr[-3000:]}")
-    r = json.loads(lines[-1])
+    r = run_child(f"stage profile of {video}", STAGES_CHILD, video, every_n)
     n = r["frames"]
     print(
         f"  stages, ms of CPU a frame ({n} frames, {r['detections']} detections; process "
@@ -310,10 +317,7 @@ def ingest_concurrently(session: Path, works: list[Path], every_n: int, threads:
     outs = []
     for proc in procs:
         stdout, stderr = proc.communicate()
-        lines = [ln for ln in stdout.splitlines() if ln.startswith("{")]
-        if proc.returncode or not lines:
-            raise RuntimeError(f"ingest failed ({proc.returncode}):\n{stderr[-3000:]}")
-        out = json.loads(lines[-1])
+        out = child_result("ingest", proc.returncode, stdout, stderr)
         if out["status"] != "ok":
             raise RuntimeError(f"ingest of {session} failed: {out}")
         outs.append(out)
