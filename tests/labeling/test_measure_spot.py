@@ -17,15 +17,18 @@ UPPER = np.array([[4, 64], [30, 34], [64, 30], [98, 34], [124, 64]], np.float64)
 LOWER = np.array([[4, 64], [30, 94], [64, 98], [98, 94], [124, 64]], np.float64)
 
 
-def _eye(spot: tuple[int, int, int, int] | None = (58, 52, 16, 10)) -> np.ndarray:
-    """Skin 0.7 outside the opening, sclera 0.65, a textured iris 0.35, pupil 0.08, spot (x, y, w, h) 1.0."""
+def _eye(
+    spot: tuple[int, int, int, int] | None = (58, 52, 16, 10), iris_radius: float = R, sclera: float = 0.65
+) -> np.ndarray:
+    """Skin 0.7 outside the opening, ``sclera``, a textured iris 0.35 (of ``iris_radius``: R is the
+    crop's limbus), pupil 0.08, spot (x, y, w, h) 1.0."""
     rng = np.random.default_rng(0)
     img = np.full((N, N), 0.7, np.float32)
     opening = np.zeros((N, N), np.uint8)
     cv2.fillPoly(opening, [np.vstack([UPPER, LOWER[::-1]]).round().astype(np.int32)], 1)
-    img[opening == 1] = 0.65
+    img[opening == 1] = sclera
     iris = np.zeros((N, N), np.uint8)
-    cv2.circle(iris, (64, 64), int(R), 1, -1)
+    cv2.circle(iris, (64, 64), int(iris_radius), 1, -1)
     img[(iris == 1) & (opening == 1)] = 0.35
     cv2.circle(img, (64, 64), int(0.36 * R), 0.08, -1)
     img += rng.normal(0, 0.015, img.shape).astype(np.float32)
@@ -86,12 +89,7 @@ def test_a_patch_no_brighter_than_the_skin_is_not_the_spot():
 def test_sclera_inside_a_wide_limbus_circle_is_no_piece_of_the_spot():
     """The limbus circle drawn 12 % wide leaves a crescent of sclera (0.78) inside the search disc: it is
     above the half-way threshold, but no piece of a spot near that edge (the light's image outshines it)."""
-    img = _eye(spot=None)
-    opening = np.zeros((N, N), np.uint8)
-    cv2.fillPoly(opening, [np.vstack([UPPER, LOWER[::-1]]).round().astype(np.int32)], 1)
-    iris = np.zeros((N, N), np.uint8)
-    cv2.circle(iris, (64, 64), int(0.88 * R), 1, -1)
-    img[(opening == 1) & (iris == 0)] = 0.78
+    img = _eye(spot=None, iris_radius=0.88 * R, sclera=0.78)
     img[58:66, 90:100] = 1.0  # the spot, near the iris's right edge after a glance
     m = _measure(img)
     assert m.spot_present
