@@ -19,6 +19,7 @@ from typing import cast
 
 import av
 import numpy as np
+from av.video.reformatter import ColorRange, Colorspace, VideoReformatter
 
 from capture.records import DecodeError
 
@@ -145,15 +146,41 @@ def yuv420_to_rgb(frame: DecodedFrame, y: np.ndarray, u: np.ndarray, v: np.ndarr
     stream's own matrix and range (the same conversion a player applies to the whole frame)."""
     h, w = y.shape
     fmt = "yuv420p10le" if frame.bit_depth == 10 else "yuv420p"
-    arr = np.concatenate([y.reshape(-1), u.reshape(-1), v.reshape(-1)]).reshape(h * 3 // 2, w)
-    out = av.VideoFrame.from_ndarray(arr, format=fmt).reformat(
+    small, views, reformatter = _small_frame(w, h, fmt)
+    for view, plane in zip(views, (y, u, v), strict=True):
+        np.copyto(view, plane)
+    out = reformatter.reformat(
+        small,
         format="rgb24",
-        src_colorspace=frame.sws_colorspace,
-        src_color_range=frame.color_range,
-        dst_color_range="JPEG",
+        src_colorspace=Colorspace[frame.sws_colorspace],
+        src_color_range=ColorRange[frame.color_range],
+        dst_color_range=ColorRange.JPEG,
         threads=1,  # an image this small gains nothing from threads; under a busy decoder they cost ms
     )
     return out.to_ndarray()
+
+
+_SMALL_FRAMES = threading.local()
+
+
+def _small_frame(
+    w: int, h: int, fmt: str
+) -> tuple[av.VideoFrame, tuple[np.ndarray, np.ndarray, np.ndarray], VideoReformatter]:
+    """This thread's frame of one size and format to convert from, its writable plane views, and a
+    reformatter that keeps its swscale context: a new frame and context per crop cost 3x the conversion
+    (36 against 12 us a 128 px crop; 2 crops a frame at 41 million frames). Same pixels out."""
+    cache: dict | None = getattr(_SMALL_FRAMES, "cache", None)
+    if cache is None:
+        cache = _SMALL_FRAMES.cache = {}
+    hit = cache.get((w, h, fmt))
+    if hit is None:
+        if len(cache) >= 8:  # a caller converting many sizes: no unbounded growth
+            cache.clear()
+        small = av.VideoFrame(w, h, fmt)
+        dtype = np.uint16 if fmt.endswith("10le") else np.uint8
+        views = (plane_view(small, 0, dtype), plane_view(small, 1, dtype), plane_view(small, 2, dtype))
+        hit = cache[(w, h, fmt)] = (small, views, VideoReformatter())
+    return hit
 
 
 def plane_view(frame: av.VideoFrame, index: int, dtype: type[np.generic]) -> np.ndarray:

@@ -5,10 +5,11 @@ from __future__ import annotations
 import threading
 from pathlib import Path
 
+import av
 import numpy as np
 import pytest
 
-from capture.decode import Orientation, iter_frames
+from capture.decode import Orientation, iter_frames, yuv420_to_rgb
 from capture.records import DecodeError
 from tests.capture.ingest_media import encode_video
 
@@ -93,3 +94,38 @@ def test_closing_a_prefetched_iterator_stops_its_thread(tmp_path: Path) -> None:
     assert any(t.name == "decode-prefetch" for t in threading.enumerate())
     frames.close()
     assert not any(t.name == "decode-prefetch" for t in threading.enumerate())
+
+
+@pytest.mark.parametrize("codec", ["h264", "hevc10"])
+def test_small_conversions_reuse_one_frame_and_equal_a_fresh_one(tmp_path: Path, codec: str) -> None:
+    """yuv420_to_rgb converts from one reused frame per size (and keeps its swscale context): each result
+    must equal a conversion from a frame of its own, and stay so after later calls of other sizes."""
+    path = encode_video(tmp_path / f"v-{codec}.mp4", _frames(2), fps=30, codec=codec)
+    frame = next(iter_frames(path))
+    fmt = "yuv420p10le" if frame.bit_depth == 10 else "yuv420p"
+    y, u, v = frame.planes
+    got, want = [], []
+    for x0, side in [
+        (0, 64),
+        (40, 32),
+        (100, 64),
+        (8, 32),
+        (60, 64),
+    ]:  # sizes interleaved: one cache entry each
+        ys, cs = (
+            y[20 : 20 + side, x0 : x0 + side],
+            (slice(10, 10 + side // 2), slice(x0 // 2, x0 // 2 + side // 2)),
+        )
+        planes = (ys, u[cs], v[cs])
+        got.append(yuv420_to_rgb(frame, *planes))
+        arr = np.concatenate([p.reshape(-1) for p in planes]).reshape(side * 3 // 2, side)
+        fresh = av.VideoFrame.from_ndarray(arr, format=fmt).reformat(
+            format="rgb24",
+            src_colorspace=frame.sws_colorspace,
+            src_color_range=frame.color_range,
+            dst_color_range="JPEG",
+        )
+        want.append(fresh.to_ndarray())
+    assert len({g.tobytes() for g in got}) == len(got)  # different pixels in, different pixels out
+    for g, w in zip(got, want, strict=True):
+        assert np.array_equal(g, w)
