@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import functools
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -94,7 +94,14 @@ def edge_steepness(
         return np.zeros(4)
     gx = cv2.Sobel(img, cv2.CV_32F, 1, 0, ksize=3)[mask] / 8
     gy = cv2.Sobel(img, cv2.CV_32F, 0, 1, ksize=3)[mask] / 8
-    grads = np.abs(np.stack([gx, gy, (gx + gy) * np.sqrt(0.5), (gx - gy) * np.sqrt(0.5)]))
+    # |gx|, |gy|, |gx + gy| / sqrt 2, |gx - gy| / sqrt 2 in float64 (the diagonals summed in float32), filled
+    # in place: the same values as stacking four temporaries, at half the cost
+    grads = np.empty((4, gx.size), np.float64)
+    grads[0], grads[1] = gx, gy
+    np.add(gx, gy, out=grads[2], dtype=np.float32, casting="unsafe")
+    np.subtract(gx, gy, out=grads[3], dtype=np.float32, casting="unsafe")
+    grads[2:] *= np.sqrt(0.5)
+    np.abs(grads, out=grads)
     return np.asarray(_percentiles(grads, (EDGE_PCT,))[0] / contrast * (n / CROP_IRIS_RADII), np.float64)
 
 
@@ -122,9 +129,9 @@ def _interpolate(a: np.floating, b: np.floating, t: float) -> float:
 
 def _percentiles(values: np.ndarray, pcts: tuple[float, ...]) -> list[np.ndarray]:
     """np.percentile's default (linear) percentiles along the last axis, exactly, at a fraction of its cost
-    (which matters at 41 million crops): a high percentile needs only the top few values, so those are
-    partitioned alone when a cheap threshold (half way from the mean to the max) keeps enough of them; a low
-    one the same way from the bottom."""
+    (which matters at 41 million crops): one partition at the nearer of the two order statistics the
+    interpolation needs, the other being the extreme of the few values beyond it (a partition at two
+    indices costs twice one; a few thousand values a row here)."""
     rows = values.reshape(-1, values.shape[-1])
     n = rows.shape[1]
     out = np.empty((len(pcts), rows.shape[0]), np.float64)
@@ -133,18 +140,15 @@ def _percentiles(values: np.ndarray, pcts: tuple[float, ...]) -> list[np.ndarray
             pos = p / 100 * (n - 1)
             i = int(pos)
             i1 = min(i + 1, n - 1)
-            need = n - i  # values at or above sorted index i
-            pool, off = row, 0
-            if need * 8 < n:
-                cut = row[row >= 0.5 * (float(row.mean()) + float(row.max()))]
-                if cut.size >= need:
-                    pool, off = cut, n - cut.size
-            elif (i1 + 1) * 8 < n:  # a low percentile: the bottom few values, the same way
-                cut = row[row <= 0.5 * (float(row.mean()) + float(row.min()))]
-                if cut.size > i1:
-                    pool = cut
-            part = np.partition(pool, sorted({i - off, i1 - off}))
-            out[j, r] = _interpolate(part[i - off], part[i1 - off], pos - i)
+            if i1 == i:
+                a = b = np.partition(row, i)[i]
+            elif n - i1 <= i:  # the top end: partition at i, i1 is the smallest value above it
+                part = np.partition(row, i)
+                a, b = part[i], part[i1:].min()
+            else:  # the bottom end: partition at i1, i is the largest value below it
+                part = np.partition(row, i1)
+                a, b = part[:i1].max(), part[i1]
+            out[j, r] = _interpolate(a, b, pos - i)
     return [o.reshape(values.shape[:-1]) if values.ndim > 1 else o[0] for o in out]
 
 
@@ -179,17 +183,18 @@ def measure_crop(
         steep = edge_steepness(luma, lids_crop_px, 1.0)
     sharpness = float(steep.min())
     top = float(steep.max())
-    base = CropMeasures(
+    spot = _find_spot(luma, lids_crop_px)
+    # one constructor call: dataclasses.replace cost 17 us a crop
+    return CropMeasures(
         sharpness=sharpness,
         motion_blur=1.0 - sharpness / top if top > 1e-9 else 0.0,
         exposure_over=float(np.count_nonzero(luma >= OVER_LEVEL)) / luma.size,
         exposure_under=float(np.count_nonzero(luma <= UNDER_LEVEL)) / luma.size,
         mean_luma=float(cv2.mean(luma)[0]),
-        spot_present=False,
+        spot_present=spot is not None,
         edge_steepness=(float(steep[0]), float(steep[1]), float(steep[2]), float(steep[3])),
+        **(spot or {}),
     )
-    spot = _find_spot(luma, lids_crop_px)
-    return base if spot is None else replace(base, spot_present=True, **spot)
 
 
 def _find_spot(luma: np.ndarray, lids_crop_px: tuple[np.ndarray, np.ndarray] | None) -> dict | None:
@@ -291,7 +296,8 @@ def _find_spot(luma: np.ndarray, lids_crop_px: tuple[np.ndarray, np.ndarray] | N
     edge = (filled - cv2.erode(filled, _CROSS, borderType=cv2.BORDER_CONSTANT, borderValue=0)).astype(bool)
     edge_rho = rho[roi][edge]
     rim = SPOT_DISC * r - EDGE_TOL_PX  # the search disc ends just inside the limbus
-    edge_cut = float(np.mean(edge_rho >= rim)) if edge_rho.size else 0.0
+    # shares as counts over sizes: np.mean's value exactly (a float64 sum of 0s and 1s), without its ~10 us
+    edge_cut = np.count_nonzero(edge_rho >= rim) / edge_rho.size if edge_rho.size else 0.0
     under_lid = None
     if lids_crop_px is not None:
         under_lid = _share_on_lid(edge, roi, opening)
@@ -366,4 +372,4 @@ def _share_on_lid(edge: np.ndarray, roi: tuple[slice, slice], opening: np.ndarra
         ys.start - big[0].start : ys.stop - big[0].start, xs.start - big[1].start : xs.stop - big[1].start
     ]
     on_lid = inner[: edge.shape[0], : edge.shape[1]][edge] <= LID_TOL_PX
-    return float(np.mean(on_lid)) if on_lid.size else 0.0
+    return np.count_nonzero(on_lid) / on_lid.size if on_lid.size else 0.0

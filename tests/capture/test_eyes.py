@@ -161,8 +161,12 @@ def test_percentiles_linear_is_numpys_percentile_bit_for_bit() -> None:
         pcts = (float(rng.choice([0, 1, 10, 50])), float(rng.choice([80, 90, 99.8, 100])))
         shaped = values.reshape(-1, 1) if n % 2 else values
         assert percentiles_linear(shaped, pcts) == list(np.percentile(values, pcts))
-        # the sharpness measure's own helper, through the same interpolation
+        # the sharpness measure's own helper, through the same interpolation, on one row and on four (the
+        # four directional derivatives of a crop)
         assert [float(v) for v in _percentiles(values, pcts)] == list(np.percentile(values, pcts))
+        rows = np.stack([values, values[::-1] * 2, np.sqrt(values), values**2]).astype(np.float32)
+        for got, want in zip(_percentiles(rows, pcts), np.percentile(rows, pcts, axis=1), strict=True):
+            assert got.tolist() == want.tolist()
 
 
 def test_pairwise_sum_is_numpys_row_sum_bit_for_bit() -> None:
