@@ -269,21 +269,22 @@ def crop_video(
     jpegs: list[bytes | None] = []
     measures: list[CropMeasures | None] = []
     # JPEG and measurements run on a helper thread (OpenCV and simplejpeg release the GIL), so they use
-    # cycles the decoder leaves idle instead of holding up the next frame; at most _PENDING crops wait.
-    finishing: list[tuple[int, Future[tuple[bytes, CropMeasures]]]] = []
+    # cycles the decoder leaves idle instead of holding up the next frame; one task a frame (a task per
+    # crop cost ~70 us of hand-over each), at most _PENDING frames wait.
+    finishing: list[tuple[list[int], Future[list[tuple[bytes, CropMeasures]]]]] = []
     with ThreadPoolExecutor(max_workers=1, thread_name_prefix="crop-finish") as pool:
         for frame in iter_frames(video, threads=decode_threads, prefetch=prefetch):
             found = finder.locate(frame)
             iod = found.inter_ocular_px
             tracked = not found.detected
+            cut_rows: list[int] = []
+            cut_crops: list[tuple[EyeCrop, tuple[np.ndarray, np.ndarray]]] = []
             for eye in EYES:
                 st = found.eyes.get(eye)
                 crop = cut_crop(frame, st.x_px, st.y_px, st.radius_px, crop_px) if st is not None else None
                 if crop is not None and st is not None:
-                    lids = (crop.to_crop(st.upper_lid), crop.to_crop(st.lower_lid))
-                    finishing.append((len(rows), pool.submit(_finish_crop, crop, lids, jpeg_quality)))
-                    if len(finishing) - _PENDING >= 0 and not finishing[-_PENDING][1].done():
-                        finishing[-_PENDING][1].result()  # bound the crops held in memory
+                    cut_rows.append(len(rows))
+                    cut_crops.append((crop, (crop.to_crop(st.upper_lid), crop.to_crop(st.lower_lid))))
                     crops += 1
                 cut = crop is not None
                 if st is None:
@@ -300,9 +301,14 @@ def crop_video(
                     )
                 jpegs.append(None)
                 measures.append(None)
+            if cut_crops:
+                finishing.append((cut_rows, pool.submit(_finish_crops, cut_crops, jpeg_quality)))
+                if len(finishing) >= _PENDING and not finishing[-_PENDING][1].done():
+                    finishing[-_PENDING][1].result()  # bound the crops held in memory
             frames += 1
-        for i, fut in finishing:
-            jpegs[i], measures[i] = fut.result()
+        for indices, fut in finishing:
+            for i, (jpeg, measured) in zip(indices, fut.result(), strict=True):
+                jpegs[i], measures[i] = jpeg, measured
     n = len(rows)
     cols: dict[str, list] = {"take_id": [take_id] * n, "session_id": [session_id] * n}
     for name, values in zip(_ROW_COLUMNS, zip(*rows, strict=True) if rows else [()] * len(_ROW_COLUMNS)):
@@ -316,7 +322,7 @@ def crop_video(
     return CropRows(table, frames, crops, finder.stats)
 
 
-_PENDING = 64
+_PENDING = 32  # frames (two crops each)
 _ROW_COLUMNS = (
     "frame_index",
     "time_s",
@@ -337,10 +343,14 @@ _ROW_COLUMNS = (
 )
 
 
-def _finish_crop(
-    crop: EyeCrop, lids: tuple[np.ndarray, np.ndarray], quality: int
-) -> tuple[bytes, CropMeasures]:
-    return encode_crop(crop.rgb, quality), measure_crop(crop.luma, lids, native=crop.native_luma)
+def _finish_crops(
+    crops: list[tuple[EyeCrop, tuple[np.ndarray, np.ndarray]]], quality: int
+) -> list[tuple[bytes, CropMeasures]]:
+    """JPEG and measurements of one frame's crops, each with its lids in crop pixels."""
+    return [
+        (encode_crop(crop.rgb, quality), measure_crop(crop.luma, lids, native=crop.native_luma))
+        for crop, lids in crops
+    ]
 
 
 def _measure_columns(m: CropMeasures | None) -> dict[str, object]:
