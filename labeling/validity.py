@@ -51,7 +51,9 @@ from labeling.schema import REASONS
 # 15: RESOLVED_SPOT_PX 40 -> 50
 # 16: ... only where the eye's spot area is steady over the take (STEADY_SPOT_AREA_MIN, spot_area_steady)
 # 17: a narrowed eye's directional contrast is not judged where the frame's other eye finds it sharp
-SCORING_VERSION = 17
+# 18: the take-relative sharpness is also judged against the steady frames just before or after a crop
+#     (REFERENCE_SIDES)
+SCORING_VERSION = 18
 
 # Which thresholds feed each reason (names are protocols.loader.VALIDITY_KEYS); calibration fits these.
 REASON_THRESHOLDS: dict[str, tuple[str, ...]] = {
@@ -454,6 +456,21 @@ REFERENCE_WINDOW_S = 0.5
 # has 0.49-0.63), so it shows fewer of its edges than the eye open (0.55-0.75 of its reference, which read
 # as blurred on 12 of 14 motion_blur false positives on 4K seeds 111-120): it does not speak for the frame
 BLINK_EDGE_S = 0.04
+# The take-relative sharpness is the best of three: against the eye's frames within REFERENCE_WINDOW_S
+# around the crop, and against those within it just before the crop and just after it (the crop included),
+# each where it holds SIDE_MIN_CROPS judged crops and is steady: its lower quartile at least SIDE_STEADY_MIN
+# of its upper one in every direction. A glance moves the iris under a lid and changes which edges the eye
+# shows for as long as it lasts (the lateral limbus edges 0.55-0.7 of the steepness before it); against a
+# window that holds more frames from before that step than after it (the take ends, a blink is left out)
+# its first frames read as blurred: 52 of the paper protocol's 67 motion_blur false positives (seeds
+# 136-140). A blur is a dip: a side that holds part of it is not steady, so it is still judged against the
+# frames around it. Paper protocol 0.942/1.000 -> 0.976/0.996, 4K seeds 111-120 0.984/0.989 ->
+# 0.995/0.989, 1080p 0.979/0.979 -> 1.000/0.979, dense stress 1.000/0.972 -> 1.000/0.970; SIDE_MIN_CROPS
+# 7 or 10 (MIN_REFERENCE_CROPS) left 8 or 20 more false positives, and at 10 SIDE_STEADY_MIN 0.8 or 0.85
+# missed 4 more blurred frames (docs/labeling.md, eleventh round).
+REFERENCE_SIDES = {"around": (True, True), "before": (True, False), "after": (False, True)}
+SIDE_STEADY_MIN = 0.9
+SIDE_MIN_CROPS = 5
 
 
 def with_take_measures(crops: pa.Table, thresholds: Thresholds) -> pa.Table:
@@ -498,7 +515,9 @@ def with_take_measures(crops: pa.Table, thresholds: Thresholds) -> pa.Table:
     taken; an eye speaks for its frame only at ``blur_openness_rel_min`` of its median openness over the
     take or more (a blink on its way narrows both eyes at once and takes their lids' edges away: on
     such a frame no eye speaks): ``sharpness_rel = min over directions``, about 1 on a frame as sharp as
-    the take usually is, well under 1 across a blur. Null on frames where no eye speaks, for eyes with
+    the take usually is, well under 1 across a blur. That against the window around the crop, and
+    against the window's half before it and its half after it where those are steady: the best of the
+    three (REFERENCE_SIDES; a glance changes the eye's edges for as long as it lasts, a blur is a dip). Null on frames where no eye speaks, for eyes with
     fewer than
     MIN_REFERENCE_CROPS judged crops, and when the shard has no ``edge_steepness`` (ingested before it
     existed). So a take that is blurred throughout is caught only by the absolute ``sharpness_min``.
@@ -525,23 +544,30 @@ def with_take_measures(crops: pa.Table, thresholds: Thresholds) -> pa.Table:
         frame = np.asarray(crops.column("frame_index").to_numpy(zero_copy_only=False), np.int64)
         when = _column(crops, "time_s", n) if "time_s" in crops.column_names else frame / 30.0
         judged = can_judge & np.isfinite(steep).all(axis=1) & (steep > 0).all(axis=1)
-        logs = np.full((n, 4), np.nan)
+        # besides the window around each crop, the windows just before and just after it where those are
+        # steady (SIDE_STEADY_MIN): a glance that changes which edges the eye shows is a step, as sharp as
+        # the steady frames on its far side, while a blur is a dip with sharper frames on both sides
+        logs = {side: np.full((n, 4), np.nan) for side in REFERENCE_SIDES}
         for e in np.unique(eye):
             mine = judged & (eye == e)
             if mine.sum() >= MIN_REFERENCE_CROPS:
                 has_reference[eye == e] = True
-                ref = _local_reference(steep, mine, frame, when)
                 # an eye narrower than it usually is in the take (a blink on its way, a lowered lid) shows
                 # fewer of its edges: it does not speak for the frame's sharpness
                 usual = (eye == e) & (open_ >= thresholds["blur_openness_rel_min"] * np.median(open_[mine]))
                 speaks = mine & usual & ~_near_narrow(open_, when, eye == e, thresholds["blur_openness_min"])
-                logs[speaks] = np.log(steep[speaks] / ref[speaks])
+                for side, (before, after) in REFERENCE_SIDES.items():
+                    ref = _local_reference(steep, mine, frame, when, before=before, after=after)
+                    logs[side][speaks] = np.log(steep[speaks] / ref[speaks])
         frames, inverse = np.unique(frame, return_inverse=True)
-        have = np.isfinite(logs[:, 0])
-        per_frame = np.full((len(frames), 4), -np.inf)
-        np.maximum.at(per_frame, inverse[have], logs[have])
-        per_frame[~np.isfinite(per_frame)] = np.nan
-        out = np.exp(per_frame.min(axis=1))[inverse]
+        sided = []
+        for side_logs in logs.values():
+            have = np.isfinite(side_logs[:, 0])
+            per_frame = np.full((len(frames), 4), -np.inf)
+            np.maximum.at(per_frame, inverse[have], side_logs[have])
+            per_frame[~np.isfinite(per_frame)] = np.nan
+            sided.append(per_frame.min(axis=1))
+        out = np.exp(np.fmax.reduce(sided))[inverse]
     # "usually sharp" lets the floor yield to the take-relative measure: an eye without one keeps the floor
     sharp_take[~has_reference] = np.nan
     area_rel, moved, usual, steady = _spot_area_rel(crops, thresholds, out, eye, can_judge)
@@ -635,11 +661,25 @@ def _spot_area_rel(
     return out, moved, usual_px, steady
 
 
-def _local_reference(steep: np.ndarray, mine: np.ndarray, frame: np.ndarray, when: np.ndarray) -> np.ndarray:
+def _local_reference(
+    steep: np.ndarray,
+    mine: np.ndarray,
+    frame: np.ndarray,
+    when: np.ndarray,
+    *,
+    before: bool = True,
+    after: bool = True,
+) -> np.ndarray:
     """(n, 4): for each of ``mine`` (one eye's judged crops), the median edge steepness of ``mine``
     within REFERENCE_WINDOW_S of it (in frames, at the take's frame rate from ``when``); the median over
-    all of ``mine`` where the window holds fewer than MIN_REFERENCE_CROPS, and for the other rows."""
+    all of ``mine`` where the window holds fewer than MIN_REFERENCE_CROPS, and for the other rows.
+    With one side only (``before`` or ``after`` False; the crop itself included), NaN instead of the
+    take's median, and NaN where that side is not steady: its lower quartile under SIDE_STEADY_MIN of its
+    upper one in any direction."""
+    sided = not (before and after)
     ref = np.broadcast_to(np.median(steep[mine], axis=0), steep.shape).copy()
+    if sided:
+        ref[:] = np.nan
     f = frame[mine]
     order = np.argsort(f, kind="stable")
     step = np.diff(f[order])
@@ -651,13 +691,25 @@ def _local_reference(steep: np.ndarray, mine: np.ndarray, frame: np.ndarray, whe
     f0 = int(f.min())
     grid = np.full((int(f.max()) - f0 + 1 + 2 * w, 4), np.nan)  # one row per frame, NaN where not judged
     grid[f - f0 + w] = steep[mine]
-    # each crop's window of 2w + 1 frames, sorted per direction with the NaNs last: the median is the
-    # middle of its finite values
-    near = np.sort(np.lib.stride_tricks.sliding_window_view(grid, 2 * w + 1, axis=0)[f - f0], axis=2)
+    # each crop's window (2w + 1 frames, or w + 1 on one side), sorted per direction with the NaNs last:
+    # the median is the middle of its finite values
+    lead, trail = (w if before else 0), (w if after else 0)
+    windows = np.lib.stride_tricks.sliding_window_view(grid, lead + trail + 1, axis=0)
+    near = np.sort(windows[f - f0 + w - lead], axis=2)
     count = np.isfinite(near[:, 0, :]).sum(axis=1)
-    lo = np.take_along_axis(near, np.repeat(((count - 1) // 2)[:, None, None], 4, axis=1), axis=2)[:, :, 0]
-    hi = np.take_along_axis(near, np.repeat((count // 2)[:, None, None], 4, axis=1), axis=2)[:, :, 0]
-    enough = count >= MIN_REFERENCE_CROPS
+
+    def rank(k: np.ndarray) -> np.ndarray:
+        return np.take_along_axis(near, np.repeat(k[:, None, None], 4, axis=1), axis=2)[:, :, 0]
+
+    lo, hi = rank((count - 1) // 2), rank(count // 2)
+    enough = count >= (SIDE_MIN_CROPS if sided else MIN_REFERENCE_CROPS)
+    if sided:
+        last = np.maximum(count - 1, 0)
+        quartile_1, quartile_3 = (
+            rank(np.round(0.25 * last).astype(int)),
+            rank(np.round(0.75 * last).astype(int)),
+        )
+        enough &= (quartile_1 >= SIDE_STEADY_MIN * quartile_3).all(axis=1)
     ref[np.nonzero(mine)[0][enough]] = ((lo + hi) / 2)[enough]
     return ref
 

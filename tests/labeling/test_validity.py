@@ -418,3 +418,22 @@ def test_the_reference_sharpness_follows_where_the_eyes_look():
     frames = table["frame_index"].to_numpy()
     flags = score_crops(table, THR).flags[:, REASONS.index("motion_blur")]
     assert (flags == np.isin(frames, (15, 60))).all()
+
+
+def test_a_glance_to_the_end_of_the_take_is_no_blur_but_shakes_before_it_are():
+    # 120 frames at 30 fps; over the last 15 the eyes look down: the iris goes under the lower lid, its
+    # lateral edges read 0.6 of their steepness before and the lid's edge across it 1.3. Every window
+    # across that step holds as many frames before it as in it (the take ends), and its median called
+    # the glance blurred (the paper protocol's S3-r1c1, seed 136). Shakes of 7 frames (0.23 s, the
+    # longest the simulator makes), one at the take's start, stay blurred on every frame.
+    shakes = tuple(range(3, 10)) + tuple(range(40, 47)) + tuple(range(90, 97))
+    rows = _blurred_take(frames=120, blurred=shakes)
+    for r in rows:
+        if r["frame_index"] >= 105:
+            steep = r["edge_steepness"]
+            r["edge_steepness"] = [0.6 * steep[0], 1.3 * steep[1], steep[2], steep[3]]
+            r["sharpness"] = min(r["edge_steepness"])
+    table = with_take_measures(_take(rows), THR)
+    frames = table["frame_index"].to_numpy()
+    flags = score_crops(table, THR).flags[:, REASONS.index("motion_blur")]
+    assert (flags == np.isin(frames, shakes)).all()
