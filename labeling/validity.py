@@ -517,10 +517,10 @@ def with_take_measures(crops: pa.Table, thresholds: Thresholds) -> pa.Table:
     such a frame no eye speaks): ``sharpness_rel = min over directions``, about 1 on a frame as sharp as
     the take usually is, well under 1 across a blur. That against the window around the crop, and
     against the window's half before it and its half after it where those are steady: the best of the
-    three (REFERENCE_SIDES; a glance changes the eye's edges for as long as it lasts, a blur is a dip). Null on frames where no eye speaks, for eyes with
-    fewer than
-    MIN_REFERENCE_CROPS judged crops, and when the shard has no ``edge_steepness`` (ingested before it
-    existed). So a take that is blurred throughout is caught only by the absolute ``sharpness_min``.
+    three (REFERENCE_SIDES; a glance changes the eye's edges for as long as it lasts, a blur is a dip).
+    Null on frames where no eye speaks, for eyes with fewer than MIN_REFERENCE_CROPS judged crops, and
+    when the shard has no ``edge_steepness`` (ingested before it existed). So a take that is blurred
+    throughout is caught only by the absolute ``sharpness_min``.
     """
     n = crops.num_rows
     out = np.full(n, np.nan)
@@ -544,9 +544,7 @@ def with_take_measures(crops: pa.Table, thresholds: Thresholds) -> pa.Table:
         frame = np.asarray(crops.column("frame_index").to_numpy(zero_copy_only=False), np.int64)
         when = _column(crops, "time_s", n) if "time_s" in crops.column_names else frame / 30.0
         judged = can_judge & np.isfinite(steep).all(axis=1) & (steep > 0).all(axis=1)
-        # besides the window around each crop, the windows just before and just after it where those are
-        # steady (SIDE_STEADY_MIN): a glance that changes which edges the eye shows is a step, as sharp as
-        # the steady frames on its far side, while a blur is a dip with sharper frames on both sides
+        # one set of log ratios per reference: around the crop, and its steady halves (REFERENCE_SIDES)
         logs = {side: np.full((n, 4), np.nan) for side in REFERENCE_SIDES}
         for e in np.unique(eye):
             mine = judged & (eye == e)
