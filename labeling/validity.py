@@ -554,8 +554,7 @@ def with_take_measures(crops: pa.Table, thresholds: Thresholds) -> pa.Table:
                 # fewer of its edges: it does not speak for the frame's sharpness
                 usual = (eye == e) & (open_ >= thresholds["blur_openness_rel_min"] * np.median(open_[mine]))
                 speaks = mine & usual & ~_near_narrow(open_, when, eye == e, thresholds["blur_openness_min"])
-                for side, (before, after) in REFERENCE_SIDES.items():
-                    ref = _local_reference(steep, mine, frame, when, before=before, after=after)
+                for side, ref in _local_references(steep, mine, frame, when).items():
                     logs[side][speaks] = np.log(steep[speaks] / ref[speaks])
         frames, inverse = np.unique(frame, return_inverse=True)
         sided = []
@@ -659,57 +658,56 @@ def _spot_area_rel(
     return out, moved, usual_px, steady
 
 
-def _local_reference(
-    steep: np.ndarray,
-    mine: np.ndarray,
-    frame: np.ndarray,
-    when: np.ndarray,
-    *,
-    before: bool = True,
-    after: bool = True,
-) -> np.ndarray:
-    """(n, 4): for each of ``mine`` (one eye's judged crops), the median edge steepness of ``mine``
-    within REFERENCE_WINDOW_S of it (in frames, at the take's frame rate from ``when``); the median over
-    all of ``mine`` where the window holds fewer than MIN_REFERENCE_CROPS, and for the other rows.
-    With one side only (``before`` or ``after`` False; the crop itself included), NaN instead of the
-    take's median, and NaN where that side is not steady: its lower quartile under SIDE_STEADY_MIN of its
-    upper one in any direction."""
-    sided = not (before and after)
-    ref = np.broadcast_to(np.median(steep[mine], axis=0), steep.shape).copy()
-    if sided:
-        ref[:] = np.nan
+def _local_references(
+    steep: np.ndarray, mine: np.ndarray, frame: np.ndarray, when: np.ndarray
+) -> dict[str, np.ndarray]:
+    """Per REFERENCE_SIDES window, (n, 4): for each of ``mine`` (one eye's judged crops), the median edge
+    steepness of ``mine`` within REFERENCE_WINDOW_S of it (in frames, at the take's frame rate from
+    ``when``) on that window's sides (the crop itself included). Around the crop: the median over all of
+    ``mine`` where the window holds fewer than MIN_REFERENCE_CROPS, and for the other rows. One side
+    only: NaN there instead, and NaN where that side is not steady (its lower quartile under
+    SIDE_STEADY_MIN of its upper one in any direction)."""
+    refs = {}
+    for side, (before, after) in REFERENCE_SIDES.items():
+        if before and after:
+            refs[side] = np.broadcast_to(np.median(steep[mine], axis=0), steep.shape).copy()
+        else:
+            refs[side] = np.full(steep.shape, np.nan)
     f = frame[mine]
     order = np.argsort(f, kind="stable")
     step = np.diff(f[order])
     gaps = np.diff(when[mine][order])[step > 0] / step[step > 0]
     frame_s = float(np.median(gaps)) if gaps.size else 0.0
     if not frame_s > 0:
-        return ref
+        return refs
     w = int(round(REFERENCE_WINDOW_S / frame_s + 1e-6))
     f0 = int(f.min())
     grid = np.full((int(f.max()) - f0 + 1 + 2 * w, 4), np.nan)  # one row per frame, NaN where not judged
     grid[f - f0 + w] = steep[mine]
-    # each crop's window (2w + 1 frames, or w + 1 on one side), sorted per direction with the NaNs last:
-    # the median is the middle of its finite values
-    lead, trail = (w if before else 0), (w if after else 0)
-    windows = np.lib.stride_tricks.sliding_window_view(grid, lead + trail + 1, axis=0)
-    near = np.sort(windows[f - f0 + w - lead], axis=2)
-    count = np.isfinite(near[:, 0, :]).sum(axis=1)
+    rows = np.nonzero(mine)[0]
+    for side, (before, after) in REFERENCE_SIDES.items():
+        # each crop's window (2w + 1 frames, or w + 1 on one side), sorted per direction with the NaNs
+        # last: the median is the middle of its finite values
+        lead, trail = (w if before else 0), (w if after else 0)
+        windows = np.lib.stride_tricks.sliding_window_view(grid, lead + trail + 1, axis=0)
+        near = np.sort(windows[f - f0 + w - lead], axis=2)
+        count = np.isfinite(near[:, 0, :]).sum(axis=1)
 
-    def rank(k: np.ndarray) -> np.ndarray:
-        return np.take_along_axis(near, np.repeat(k[:, None, None], 4, axis=1), axis=2)[:, :, 0]
+        def rank(k: np.ndarray, near: np.ndarray = near) -> np.ndarray:
+            return np.take_along_axis(near, np.repeat(k[:, None, None], 4, axis=1), axis=2)[:, :, 0]
 
-    lo, hi = rank((count - 1) // 2), rank(count // 2)
-    enough = count >= (SIDE_MIN_CROPS if sided else MIN_REFERENCE_CROPS)
-    if sided:
-        last = np.maximum(count - 1, 0)
-        quartile_1, quartile_3 = (
-            rank(np.round(0.25 * last).astype(int)),
-            rank(np.round(0.75 * last).astype(int)),
-        )
-        enough &= (quartile_1 >= SIDE_STEADY_MIN * quartile_3).all(axis=1)
-    ref[np.nonzero(mine)[0][enough]] = ((lo + hi) / 2)[enough]
-    return ref
+        lo, hi = rank((count - 1) // 2), rank(count // 2)
+        if before and after:
+            enough = count >= MIN_REFERENCE_CROPS
+        else:
+            last = np.maximum(count - 1, 0)
+            quartile_1, quartile_3 = (
+                rank(np.round(0.25 * last).astype(int)),
+                rank(np.round(0.75 * last).astype(int)),
+            )
+            enough = (count >= SIDE_MIN_CROPS) & (quartile_1 >= SIDE_STEADY_MIN * quartile_3).all(axis=1)
+        refs[side][rows[enough]] = ((lo + hi) / 2)[enough]
+    return refs
 
 
 def _steepness_matrix(col: pa.ChunkedArray | pa.Array, n: int) -> np.ndarray:
