@@ -5,6 +5,9 @@ for 10-bit), valid while the frame is referenced (each holds its own reference t
 plus its exact presentation time. Pixels stay in the stored orientation; :class:`Orientation` maps
 coordinates to and from display orientation so only crops and points are rotated, never 4K frames.
 Memory is bounded by the decoder's few frames in flight plus the ``prefetch`` queue.
+
+A video can also be decoded in :class:`Segment` s, each from one of its keyframes, by decoders that run at
+the same time (:func:`plan_segments`): the frames, their indices and times are the same as one decoder's.
 """
 
 from __future__ import annotations
@@ -38,6 +41,43 @@ _PLANAR = {
     "yuvj444p": (0, 0),
     "yuv444p10le": (0, 0),
 }
+
+
+@dataclass(frozen=True)
+class Segment:
+    """Frames ``start_index`` up to ``stop_index`` (display order, not including it) of a video, decoded
+    from the keyframe at ``start_index`` (pts ``start_pts``) up to the frame with pts ``stop_pts`` (None:
+    to the end). Indices and pts come from :func:`capture.probe.probe_video`'s packet scan."""
+
+    start_index: int
+    start_pts: int
+    stop_index: int
+    stop_pts: int | None = None
+
+    @property
+    def frames(self) -> int:
+        return self.stop_index - self.start_index
+
+
+def plan_segments(
+    frame_count: int, keyframes: tuple[tuple[int, int], ...], parts: int, min_frames: int
+) -> tuple[Segment, ...]:
+    """Up to ``parts`` segments of a video of ``frame_count`` frames, cut at the keyframes nearest the equal
+    shares (``keyframes``: (display index, pts) pairs, as :class:`capture.probe.VideoProbe` has them), none
+    shorter than ``min_frames``; one segment, the whole video, where no cut fits (a single keyframe, a
+    short take). A pure function of its arguments, so a take is always cut the same way."""
+    if parts < 2 or not keyframes or keyframes[0][0] != 0:  # no keyframe first: no cut is safe
+        return (Segment(0, keyframes[0][1] if keyframes else 0, frame_count),)
+    starts = [keyframes[0]]
+    for i in range(1, parts):
+        want = i * frame_count / parts
+        fits = [
+            k for k in keyframes if k[0] - starts[-1][0] >= min_frames and frame_count - k[0] >= min_frames
+        ]
+        if fits:
+            starts.append(min(fits, key=lambda k: (abs(k[0] - want), k[0])))
+    stops = [(k[0], k[1]) for k in starts[1:]] + [(frame_count, None)]
+    return tuple(Segment(k[0], k[1], i, p) for k, (i, p) in zip(starts, stops, strict=True))
 
 
 @dataclass(frozen=True)
@@ -192,7 +232,12 @@ def plane_view(frame: av.VideoFrame, index: int, dtype: type[np.generic]) -> np.
 
 
 def iter_frames(
-    path: Path | str, *, threads: int = 0, thread_type: str = "AUTO", prefetch: int = 0
+    path: Path | str,
+    *,
+    threads: int = 0,
+    thread_type: str = "AUTO",
+    prefetch: int = 0,
+    segment: Segment | None = None,
 ) -> Generator[DecodedFrame, None, None]:
     """Decode ``path`` frame by frame; raise :class:`DecodeError` (reason ``decode_error``) when it breaks.
 
@@ -201,8 +246,9 @@ def iter_frames(
     frame threads only run as far ahead as they have packets, so a consumer that spends a while on one
     frame (a face detection) otherwise leaves them idle. Frames then stay valid while referenced (each
     holds its own reference to the decoder's buffer); memory grows by ``prefetch`` frames.
+    ``segment`` decodes that segment alone (seeking to its keyframe), its frames indexed as in the whole.
     """
-    frames = _decode_frames(Path(path), threads, thread_type)
+    frames = _decode_frames(Path(path), threads, thread_type, segment)
     if prefetch > 0:
         frames = _prefetched(frames, prefetch)
     return frames
@@ -261,7 +307,9 @@ def _prefetched(frames: Iterator[DecodedFrame], depth: int) -> Generator[Decoded
         worker.join()
 
 
-def _decode_frames(path: Path, threads: int, thread_type: str) -> Generator[DecodedFrame, None, None]:
+def _decode_frames(
+    path: Path, threads: int, thread_type: str, segment: Segment | None = None
+) -> Generator[DecodedFrame, None, None]:
     try:
         container = av.open(str(path))
     except av.error.FFmpegError as exc:
@@ -273,10 +321,23 @@ def _decode_frames(path: Path, threads: int, thread_type: str) -> Generator[Deco
             stream.codec_context.thread_count = threads
         tb = float(stream.time_base) if stream.time_base else None
         fps = float(stream.average_rate or stream.guessed_rate or 30)
-        index = 0
+        index = segment.start_index if segment is not None else 0
         warned = False
         try:
+            if segment is not None and segment.start_index > 0:
+                container.seek(segment.start_pts, stream=stream, backward=True, any_frame=False)
             for frame in container.decode(stream):
+                if segment is not None:
+                    if frame.pts is None:
+                        raise DecodeError(
+                            f"{path}: a frame without a timestamp in a segment decode",
+                            reason="decode_error",
+                            path=str(path),
+                        )
+                    if frame.pts < segment.start_pts:  # an open GOP's leading frames: the segment before's
+                        continue
+                    if segment.stop_pts is not None and frame.pts >= segment.stop_pts:
+                        break
                 name = frame.format.name
                 if name not in _PLANAR:
                     if not warned:

@@ -49,6 +49,8 @@ class VideoProbe:
     color_space: str
     color_trc: str
     color_range: str
+    # (index in display order, pts) of every keyframe: where a decoder can start (capture.decode's segments)
+    keyframes: tuple[tuple[int, int], ...] = ()
 
 
 def sha256_file(path: Path | str, chunk_bytes: int = 1 << 20) -> str:
@@ -90,11 +92,14 @@ def probe_video(path: Path | str) -> VideoProbe:
         expected = int(stream.frames or 0)
         tb = float(stream.time_base) if stream.time_base else 0.0
         pts: list[int] = []
+        key_pts: list[int] = []
         try:
             for packet in container.demux(stream):
                 if packet.size == 0 or packet.pts is None:
                     continue
                 pts.append(packet.pts)
+                if packet.is_keyframe:
+                    key_pts.append(packet.pts)
         except av.error.FFmpegError as exc:
             raise ProbeError(
                 f"{path}: reading packets failed after {len(pts)} frames: {exc}",
@@ -113,7 +118,9 @@ def probe_video(path: Path | str) -> VideoProbe:
         codec = stream.codec_context.name
         profile = str(stream.profile or "")
     rotation = int(first.rotation or 0)
-    times = np.sort(np.asarray(pts, dtype=np.float64)) * tb
+    ordered = np.sort(np.asarray(pts, dtype=np.int64))
+    keyframes = tuple((int(np.searchsorted(ordered, k)), int(k)) for k in sorted(set(key_pts)))
+    times = ordered.astype(np.float64) * tb
     intervals = np.diff(times)
     if intervals.size:
         median = float(np.median(intervals))
@@ -149,6 +156,7 @@ def probe_video(path: Path | str) -> VideoProbe:
         color_space=_enum_name(first.colorspace),
         color_trc=_enum_name(first.color_trc),
         color_range=_enum_name(first.color_range),
+        keyframes=keyframes,
     )
 
 

@@ -29,11 +29,14 @@ def encode_video(
     rotation_deg: int = 0,
     times_s: list[float] | None = None,
     faststart: bool = False,
+    gop: int | None = None,
 ) -> Path:
     """Encode RGB uint8 frames; ``codec`` h264 (yuv420p) or hevc10 (Main10, HLG-tagged like an iPhone).
 
     ``times_s`` gives explicit presentation times (variable frame rate); ``rotation_deg`` writes a display
-    matrix as phones do for portrait takes; ``faststart`` puts the index before the media.
+    matrix as phones do for portrait takes; ``faststart`` puts the index before the media; ``gop`` puts
+    a keyframe every that many frames, with B-frames in between (HEVC: open GOPs, whose leading B-frames
+    come after their keyframe in the stream and before it on screen), as phone encoders do.
     """
     path.parent.mkdir(parents=True, exist_ok=True)
     container = av.open(str(path), "w", options={"movflags": "faststart"} if faststart else None)
@@ -42,10 +45,17 @@ def encode_video(
         stream = container.add_stream("libx264", rate=rate)
         stream.pix_fmt = "yuv420p"
         stream.options = {"preset": "ultrafast", "crf": "18"}
+        if gop:
+            stream.options = {
+                "preset": "veryfast",
+                "crf": "18",
+                "x264-params": f"keyint={gop}:min-keyint={gop}:scenecut=0:bframes=3",
+            }
     elif codec == "hevc10":
         stream = container.add_stream("libx265", rate=rate)
         stream.pix_fmt = "yuv420p10le"
-        stream.options = {"preset": "ultrafast", "crf": "18", "x265-params": "log-level=error"}
+        gop_params = f":keyint={gop}:min-keyint={gop}:scenecut=0:bframes=3:open-gop=1" if gop else ""
+        stream.options = {"preset": "ultrafast", "crf": "18", "x265-params": "log-level=error" + gop_params}
         cc = stream.codec_context
         cc.color_primaries = 9  # BT.2020
         cc.color_trc = 18  # ARIB STD-B67 (HLG)

@@ -9,7 +9,8 @@ import av
 import numpy as np
 import pytest
 
-from capture.decode import Orientation, iter_frames, yuv420_to_rgb
+from capture.decode import Orientation, Segment, iter_frames, plan_segments, yuv420_to_rgb
+from capture.probe import probe_video
 from capture.records import DecodeError
 from tests.capture.ingest_media import encode_video
 
@@ -129,3 +130,43 @@ def test_small_conversions_reuse_one_frame_and_equal_a_fresh_one(tmp_path: Path,
     assert len({g.tobytes() for g in got}) == len(got)  # different pixels in, different pixels out
     for g, w in zip(got, want, strict=True):
         assert np.array_equal(g, w)
+
+
+@pytest.mark.parametrize("codec", ["h264", "hevc10"])
+def test_segments_decode_the_frames_one_decoder_does(tmp_path: Path, codec: str) -> None:
+    """A keyframe every 12 frames with B-frames between (HEVC: open GOPs, whose leading frames are stored
+    after their keyframe): the segments' frames, indices, times and pixels, one after the other, are the
+    whole video's."""
+    path = encode_video(tmp_path / "v.mp4", _frames(40), fps=30, codec=codec, gop=12)
+    probe = probe_video(path)
+    assert [k[0] for k in probe.keyframes] == [0, 12, 24, 36]
+    segments = plan_segments(probe.frame_count, probe.keyframes, 3, min_frames=4)
+    assert [(s.start_index, s.stop_index) for s in segments] == [(0, 12), (12, 24), (24, 40)]
+
+    def seen(frames):
+        return [(f.index, f.time_s, f.luma.tobytes(), f.planes[1].tobytes()) for f in frames]
+
+    whole = seen(iter_frames(path))
+    parts = [seen(iter_frames(path, segment=s, prefetch=2)) for s in segments]
+    assert [len(p) for p in parts] == [s.frames for s in segments]
+    assert [f for p in parts for f in p] == whole
+
+
+def test_segments_are_cut_at_the_keyframes_nearest_equal_shares() -> None:
+    every_60 = tuple((i, 1500 * i) for i in range(0, 900, 60))
+    halves = plan_segments(900, every_60, 2, min_frames=60)
+    assert halves == (Segment(0, 0, 420, 630000), Segment(420, 630000, 900, None))
+    thirds = plan_segments(900, every_60, 3, min_frames=60)
+    assert [s.start_index for s in thirds] == [0, 300, 600] and sum(s.frames for s in thirds) == 900
+    # a keyframe every 250 frames (x264's default): the cut nearest the middle, however uneven
+    assert [s.frames for s in plan_segments(900, ((0, 0), (250, 1), (500, 2), (750, 3)), 2, 60)] == [500, 400]
+    # no second keyframe, one too near either end, a first frame that is no keyframe, one part asked for
+    for frames, keys, parts in (
+        (180, ((0, 0),), 2),
+        (360, ((0, 0), (330, 9)), 2),
+        (360, ((0, 0), (30, 9)), 2),
+        (360, ((5, 0), (180, 9)), 2),
+        (900, every_60, 1),
+    ):
+        (only,) = plan_segments(frames, keys, parts, min_frames=60)
+        assert (only.start_index, only.stop_index, only.stop_pts) == (0, frames, None)
