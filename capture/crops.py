@@ -14,6 +14,7 @@ used for measurements is the Y plane itself, mapped the same way to [0, 1].
 
 from __future__ import annotations
 
+from collections.abc import Iterator, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,10 +25,10 @@ import numpy as np
 import pyarrow as pa
 import simplejpeg
 
-from capture.decode import DecodedFrame, iter_frames, yuv420_to_rgb
-from capture.eyes import EyeFinder, FinderStats, shared_locator
+from capture.decode import DecodedFrame, Segment, iter_frames, yuv420_to_rgb
+from capture.eyes import EyeFinder, FinderStats, merged_stats, shared_locator
 from capture.measure import CropMeasures, measure_crop
-from capture.records import CROP_IRIS_RADII, CROP_SCHEMA, EYES, LIMBUS_RADIUS_MM
+from capture.records import CROP_IRIS_RADII, CROP_SCHEMA, EYES, LIMBUS_RADIUS_MM, DecodeError
 
 DEFAULT_CROP_PX = 128
 DEFAULT_JPEG_QUALITY = 90
@@ -253,14 +254,73 @@ def crop_video(
     model_path: str | None = None,
     decode_threads: int = 0,
     prefetch: int = DECODE_PREFETCH,
+    segments: Sequence[Segment] = (),
 ) -> CropRows:
     """Decode ``video`` once: find both eyes per frame, cut, encode and measure their crops.
 
-    Sets OpenCV to one thread for this process: its small per-crop operations only lose time to thread
-    hand-offs while the decoder's threads keep the cores busy (parallelism comes from takes).
+    With two or more ``segments`` (:func:`capture.decode.plan_segments`), each is decoded and located on
+    a thread of its own, with its own decoder, eye locator and tracker, started afresh at its keyframe as
+    at a take's start; the rows come back in frame order. The frames before the first cut are located
+    exactly as without segments. Sets OpenCV to one thread for this process: its small per-crop
+    operations only lose time to thread hand-offs while the decoders keep the cores busy.
     """
     cv2.setNumThreads(1)
-    finder = EyeFinder(shared_locator(model_path), every_n=every_n)
+    parts = list(segments) if len(segments) > 1 else [None]
+
+    def run(slot: int, segment: Segment | None) -> _SegmentRows:
+        finder = EyeFinder(shared_locator(model_path, slot), every_n=every_n)
+        frames = iter_frames(video, threads=decode_threads, prefetch=prefetch, segment=segment)
+        done = _crop_frames(frames, finder, crop_px, jpeg_quality)
+        if segment is not None and segment.stop_pts is not None and done.frames != segment.frames:
+            raise DecodeError(
+                f"{video}: truncated: frames {segment.start_index}-{segment.stop_index - 1} decoded "
+                f"{done.frames} of {segment.frames} frames",
+                reason="truncated",
+                path=str(video),
+            )
+        return done
+
+    if len(parts) == 1:
+        results = [run(0, parts[0])]
+    else:  # PyAV, MediaPipe, OpenCV and simplejpeg release the GIL: threads use the cores as processes would
+        with ThreadPoolExecutor(max_workers=len(parts), thread_name_prefix="segment") as pool:
+            futures = [pool.submit(run, slot, seg) for slot, seg in enumerate(parts)]
+            results = [f.result() for f in futures]
+    rows = [r for done in results for r in done.rows]
+    n = len(rows)
+    cols: dict[str, list] = {"take_id": [take_id] * n, "session_id": [session_id] * n}
+    for name, values in zip(_ROW_COLUMNS, zip(*rows, strict=True) if rows else [()] * len(_ROW_COLUMNS)):
+        cols[name] = list(values)
+    cols["crop_jpeg"] = [j for done in results for j in done.jpegs]
+    per_crop = [_measure_columns(m) for done in results for m in done.measures]
+    for name in _MEASURE_COLUMNS:
+        cols[name] = [m[name] for m in per_crop]
+    cols = {name: cols[name] for name in CROP_SCHEMA.names}
+    table = pa.Table.from_pydict(cols, schema=CROP_SCHEMA)
+    return CropRows(
+        table,
+        sum(d.frames for d in results),
+        sum(d.crops for d in results),
+        merged_stats([d.finder_stats for d in results]),
+    )
+
+
+@dataclass
+class _SegmentRows:
+    """One decoder's rows (tuples in _ROW_COLUMNS order), JPEGs and measurements, and its counts."""
+
+    rows: list[tuple]
+    jpegs: list[bytes | None]
+    measures: list[CropMeasures | None]
+    frames: int
+    crops: int
+    finder_stats: FinderStats
+
+
+def _crop_frames(
+    decoded: Iterator[DecodedFrame], finder: EyeFinder, crop_px: int, jpeg_quality: int
+) -> _SegmentRows:
+    """Both eyes of every frame of ``decoded``: located, cut, encoded and measured."""
     px_per_mm = crop_px_per_mm(crop_px)
     frames = crops = 0
     # one tuple per row in _ROW_COLUMNS order (a dict per row cost ~0.3 ms a frame); JPEG and measurements
@@ -273,7 +333,7 @@ def crop_video(
     # crop cost ~70 us of hand-over each), at most _PENDING frames wait.
     finishing: list[tuple[list[int], Future[list[tuple[bytes, CropMeasures]]]]] = []
     with ThreadPoolExecutor(max_workers=1, thread_name_prefix="crop-finish") as pool:
-        for frame in iter_frames(video, threads=decode_threads, prefetch=prefetch):
+        for frame in decoded:
             found = finder.locate(frame)
             iod = found.inter_ocular_px
             tracked = not found.detected
@@ -309,17 +369,7 @@ def crop_video(
         for indices, fut in finishing:
             for i, (jpeg, measured) in zip(indices, fut.result(), strict=True):
                 jpegs[i], measures[i] = jpeg, measured
-    n = len(rows)
-    cols: dict[str, list] = {"take_id": [take_id] * n, "session_id": [session_id] * n}
-    for name, values in zip(_ROW_COLUMNS, zip(*rows, strict=True) if rows else [()] * len(_ROW_COLUMNS)):
-        cols[name] = list(values)
-    cols["crop_jpeg"] = jpegs
-    per_crop = [_measure_columns(m) for m in measures]
-    for name in _MEASURE_COLUMNS:
-        cols[name] = [m[name] for m in per_crop]
-    cols = {name: cols[name] for name in CROP_SCHEMA.names}
-    table = pa.Table.from_pydict(cols, schema=CROP_SCHEMA)
-    return CropRows(table, frames, crops, finder.stats)
+    return _SegmentRows(rows, jpegs, measures, frames, crops, finder.stats)
 
 
 _PENDING = 32  # frames (two crops each)

@@ -718,6 +718,18 @@ class FinderStats:
     refitted: int = 0  # tracked frames whose unfitted eye got a limbus fit (EyeFinder._refit_unfitted)
 
 
+def merged_stats(parts: list[FinderStats]) -> FinderStats:
+    """One take's :class:`FinderStats` from its segments' (counts add up, the largest drift is kept)."""
+    out = FinderStats()
+    for p in parts:
+        for name in FinderStats.__dataclass_fields__:
+            if name == "max_drift_radii":
+                out.max_drift_radii = max(out.max_drift_radii, p.max_drift_radii)
+            else:
+                setattr(out, name, getattr(out, name) + getattr(p, name))
+    return out
+
+
 class EyeFinder:
     """Per take: full detections every few frames, tracking in between (see the module docstring)."""
 
@@ -945,9 +957,11 @@ class EyeFinder:
         return out
 
 
-@functools.lru_cache(maxsize=2)
-def shared_locator(model_path: str | None = None) -> FaceLocator:
-    """One locator per process and model (worker processes reuse it across takes; it holds no state).
+@functools.lru_cache(maxsize=8)
+def shared_locator(model_path: str | None = None, slot: int = 0) -> FaceLocator:
+    """One locator per process, model and ``slot`` (worker processes reuse it across takes; it holds no
+    state). A take decoded in segments gives each segment's thread a slot of its own: MediaPipe's graph
+    runs one image at a time.
 
     Closed at interpreter exit: left to the garbage collector, MediaPipe's ``__del__`` runs after its
     modules are torn down and prints "Exception ignored in FaceLandmarker.__del__ ... TypeError".

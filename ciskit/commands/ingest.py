@@ -31,7 +31,16 @@ def register(sub: argparse._SubParsersAction) -> None:
         type=int,
         default=None,
         metavar="N",
-        help="decoder threads per take (default: 1 while the takes fill the cores, else FFmpeg's choice, 0)",
+        help="decoder threads per segment (default: 1 while the takes fill the cores, else FFmpeg's choice, 0)",
+    )
+    p.add_argument(
+        "--segments",
+        type=int,
+        default=1,
+        metavar="N",
+        help="decode and locate each take in N segments at once, cut at keyframes, each on a thread of its "
+        "own: faster for a few takes on many cores (default 1: one decoder a take, best for a study's pool). "
+        "Part of the ingest version: a change re-ingests",
     )
     strict = p.add_mutually_exclusive_group()
     strict.add_argument(
@@ -95,6 +104,7 @@ def _ingest(args: argparse.Namespace) -> int:
         crop_px=args.crop_px,
         strict=args.strict,
         model_path=str(args.model) if args.model else None,
+        segments=args.segments,
     )
     if args.model is not None and not args.model.is_file():
         raise FileNotFoundError(f"--model {args.model}: no such file")
@@ -102,7 +112,7 @@ def _ingest(args: argparse.Namespace) -> int:
     plan = plan_ingest(args.sessions, args.out, protocol=proto, strict=args.strict, options=opts)
     write_session_errors(plan, args.out)
     if args.engine == "local":
-        workers, threads = ingest_pool(len(plan.jobs), args.workers)
+        workers, threads = ingest_pool(len(plan.jobs), args.workers, segments=opts.segments)
     else:  # the cluster's slots, not this machine's cores, decide (docs/scale-out.md)
         workers, threads = args.workers, 0
     if args.decode_threads is not None:

@@ -8,11 +8,12 @@ import cv2
 import numpy as np
 import pytest
 
-from capture.crops import crop_box_in_frame, cut_crop, decode_crop, encode_crop
-from capture.decode import iter_frames
+from capture.crops import crop_box_in_frame, crop_video, cut_crop, decode_crop, encode_crop
+from capture.decode import iter_frames, plan_segments
 from capture.measure import aperture_mask, measure_crop
+from capture.probe import probe_video
 from capture.records import CROP_IRIS_RADII
-from tests.capture.ingest_media import encode_video
+from tests.capture.ingest_media import encode_video, face_scene, moving_frames
 
 
 def _scene(w: int = 320, h: int = 240) -> np.ndarray:
@@ -224,3 +225,31 @@ def test_real_eye_crop_spot(shared_data: Path) -> None:
     assert m.spot_cx_px == pytest.approx(x, abs=4) and m.spot_cy_px == pytest.approx(y, abs=4)
     assert 40 < m.spot_area_px < 400
     assert m.sharpness > 0.4 and m.motion_blur < 0.2
+
+
+def test_a_take_in_segments_gives_the_same_rows_up_to_the_cut_and_finds_the_eyes_after_it(
+    tmp_path: Path, shared_data: Path
+) -> None:
+    """Three segments on three threads, each from a keyframe with its own decoder and tracker: the rows of
+    the first are those of one decoder's run byte for byte (crops included); after the cuts the trackers
+    start afresh, so the centres may differ, but every frame is there once, in order, with its own time,
+    and both eyes are found and cut as often as in one run, within 1 % of the inter-ocular distance."""
+    scene, _ = face_scene(shared_data, 1280, 720)
+    video = encode_video(tmp_path / "face.mp4", moving_frames(scene, 48), fps=30, gop=16)
+    probe = probe_video(video)
+    segments = plan_segments(probe.frame_count, probe.keyframes, 3, min_frames=8)
+    assert [s.start_index for s in segments] == [0, 16, 32]
+    one = crop_video(video, "t", "s").table
+    parts = crop_video(video, "t", "s", decode_threads=1, segments=segments)
+    cut = parts.table
+    assert parts.frames == 48 and parts.finder_stats.frames == 48
+    assert cut["frame_index"].to_pylist() == one["frame_index"].to_pylist() == [i // 2 for i in range(96)]
+    assert cut["time_s"].to_pylist() == one["time_s"].to_pylist()
+    assert cut.slice(0, 32).equals(one.slice(0, 32))  # frames 0-15, two eyes each
+    assert cut["eye_in_frame"].to_pylist() == one["eye_in_frame"].to_pylist() == [True] * 96
+    # each segment starts with a full detection, as a take does
+    tracked = cut["tracked"].to_pylist()
+    assert not tracked[32] and not tracked[64]
+    dx = np.subtract(cut["iris_x_px"].to_numpy(), one["iris_x_px"].to_numpy())
+    dy = np.subtract(cut["iris_y_px"].to_numpy(), one["iris_y_px"].to_numpy())
+    assert np.max(np.hypot(dx, dy) / one["inter_ocular_px"].to_numpy()) < 0.01

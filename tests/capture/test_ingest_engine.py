@@ -9,6 +9,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from capture import ingest_pool, plan_ingest, read_crops, read_takes
@@ -109,6 +110,42 @@ def session(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     return sess, proto
 
 
+def test_takes_are_cut_the_same_way_whatever_the_pool(tmp_path: Path, shared_data: Path) -> None:
+    """A take with a keyframe every 32 frames, ingested with --segments 2: in this process or in a pool of
+    two, the same rows; without segments (the default) the rows before the cut are the same too, and the
+    ingest version differs, so a change of segments re-ingests."""
+    from ciskit.cli import main
+
+    base, _ = face_scene(shared_data)
+    video = encode_video(tmp_path / "v.mp4", moving_frames(base, 64), fps=30, gop=32)
+    photo = write_png(
+        tmp_path / "tag.png", posed_tag_photo(2, 0.30, rotation_xyz(20, 10, 0), np.array([0, 0, 1.0]))
+    )
+    takes = DEMO_TAKES[:2]
+    sess = make_session(tmp_path / "S01-D2", dict.fromkeys(takes, video), dict.fromkeys(takes, photo))
+    proto = tmp_path / "small.yaml"
+    proto.write_text(small_protocol_yaml())
+    common = ["--protocol", str(proto), "--every-n", "10"]
+    runs = {
+        "inproc": ["--workers", "0", "--segments", "2"],
+        "pool": ["--workers", "2", "--segments", "2"],
+        "one": ["--workers", "0"],
+    }
+    for name, extra in runs.items():
+        assert main(["ingest", str(sess), "--out", str(tmp_path / name)] + extra + common) == 0
+    crops = {name: read_crops(tmp_path / name) for name in runs}
+    assert crops["pool"].equals(crops["inproc"])
+    versions = {name: set(read_takes(tmp_path / name)["ingest_version"].to_pylist()) for name in runs}
+    assert versions["inproc"] == versions["pool"] != versions["one"]
+    assert "/s2/" in versions["inproc"].pop()
+    seg, one = crops["inproc"].to_pandas(), crops["one"].to_pandas()
+    assert (seg["frame_index"] == one["frame_index"]).all() and (seg["time_s"] == one["time_s"]).all()
+    first = seg["frame_index"] < 32
+    assert seg[first].equals(one[first])
+    # the second segment starts with a detection of its own, as a take does
+    assert not seg[seg["frame_index"] == 32]["tracked"].any()
+
+
 def test_kill_9_then_rerun_gives_the_same_rows(tmp_path: Path, session: tuple[Path, Path]) -> None:
     sess, proto = session
     _ingest([sess], tmp_path / "reference")
@@ -195,6 +232,24 @@ def test_ingest_pool_size_and_decoder_threads(
     takes: int, workers: int | None, cores: int, expected: tuple[int, int]
 ) -> None:
     assert ingest_pool(takes, workers, cores, memory_bytes=64 << 30) == expected
+
+
+@pytest.mark.parametrize(
+    ("takes", "workers", "cores", "expected"),
+    [
+        (100, None, 16, (8, 1)),  # a study: a worker per two cores, each take's two decoders on a thread each
+        (1, None, 2, (1, 1)),  # one take fills two cores with its two segments
+        (3, None, 16, (3, 0)),  # three takes leave cores idle: FFmpeg's threads take them
+        (100, None, 3, (2, 1)),
+        (100, None, 1, (1, 1)),
+    ],
+)
+def test_ingest_pool_counts_each_take_as_its_segments(
+    takes: int, workers: int | None, cores: int, expected: tuple[int, int]
+) -> None:
+    assert ingest_pool(takes, workers, cores, memory_bytes=64 << 30, segments=2) == expected
+    # memory for 5 segments: two workers
+    assert ingest_pool(100, None, 16, memory_bytes=5 * WORKER_MEMORY_BYTES, segments=2) == (2, 0)
 
 
 def test_ingest_pool_fits_the_memory() -> None:
