@@ -1,19 +1,23 @@
 """Ingest throughput against ffmpeg's own decoder, on simulated 4K/60 takes (H.264 and HEVC Main10).
 
-For each codec: the simulator renders one take (``ciskit simulate paper``, field S2, 4K/60); then, in
-the same run and on the same cores, alternately
+For each codec: the simulator renders one take (``ciskit simulate paper``, field S2, 4K/60, 15 s: the
+protocol's length, with the blinks, glances and blurs a real take has; each blink frame costs a face
+detection); then, in the same run and on the same cores, alternately
 
 * ``ffmpeg -benchmark -i TAKE -f null -`` (default threads): frames / its own rtime;
-* ingest of that take in a fresh process (the pure per-take function; ``capture.ingest_take``):
+* ingest of that take in a fresh process (the pure per-take function; ``capture.ingest_take``, in
+  ``--segments`` segments at once, default 1, with the decoder threads ``ciskit ingest`` gives a lone
+  take):
   frames per second of the frame loop (decode, eyes, crops, measurements), of the whole take (with hashing,
   probe, the 12 MP AprilTag photo and writing), and the peak RSS, with the RSS after the first tenth of the
   frames to show memory does not grow with the take.
 
 It prints each run and the medians, and the ratio ingest loop fps / ffmpeg fps (target >= 0.9): per run,
 against the mean of the ffmpeg runs just before and just after it, and the median of those. Then, with
-``--pool K`` (default: the cores), the same for K copies of the take ingested at once, each in its own
-process with ``--pool-threads`` decoder threads (default: ``capture.ingest.POOL_DECODE_THREADS``), as
-``ciskit ingest`` runs a study: all their frames over the time from the first frame loop's start to the
+``--pool K`` (default: the workers ``ciskit ingest`` runs a study with here, ``capture.ingest_pool``;
+skipped where that is one), the same for K copies of the take ingested at once, each in its own
+process with ``--pool-threads`` decoder threads (default: the study's), as ``ciskit ingest`` runs a
+study: all their frames over the time from the first frame loop's start to the
 last one's end. With ``--decode-only`` (default on), each codec also times PyAV's decode of the take
 through ingest's own reader (``capture.decode.iter_frames``, the same threads and prefetch) with no work
 on the frames, between ffmpeg runs as well: the ceiling the ingest ratio can reach on these cores; and
@@ -22,14 +26,13 @@ JPEG, crop cutting, the eye locator and its limbus fits, MediaPipe). Run it
 niced on a quiet machine; it needs a system ffmpeg (``apt-get install ffmpeg``)
 and says so if missing.
 
-    nice python benchmarks/ingest_bench.py --out bench-output/ingest [--duration-s 3] [--crf 18] [--repeats 2]
+    nice python benchmarks/ingest_bench.py --out bench-output/ingest [--duration-s 15] [--crf 18] [--repeats 2]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import os
 import re
 import shutil
 import statistics
@@ -43,7 +46,10 @@ from typing import TypeVar
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
-from capture.ingest import POOL_DECODE_THREADS  # noqa: E402
+from capture.ingest import IngestOptions, ingest_pool  # noqa: E402
+
+# how ``ciskit ingest`` runs a study here: workers and decoder threads each (a take a worker, by default)
+STUDY_WORKERS, STUDY_THREADS = ingest_pool(1 << 20, segments=IngestOptions().segments)
 
 T = TypeVar("T")
 
@@ -64,12 +70,13 @@ CHILD = (
 import capture.crops as crops
 from capture import IngestOptions, ingest_take, plan_ingest
 session, work, every_n, threads = sys.argv[2], sys.argv[3], int(sys.argv[4]), int(sys.argv[5])
-opts = IngestOptions(every_n=every_n, strict=False, decode_threads=threads)
+opts = IngestOptions(every_n=every_n, strict=False, decode_threads=threads, segments=int(sys.argv[6]))
 (job,) = plan_ingest([session], work, strict=False, options=opts).jobs
-crops.shared_locator(None)  # model loading is a once-per-worker cost, not a per-take one
-if len(sys.argv) > 7:  # concurrent runs start their frame loops together: wait for the others to load
+for slot in range(opts.segments):  # model loading is a once-per-worker cost, not a per-take one
+    crops.shared_locator(None, slot)
+if len(sys.argv) > 8:  # concurrent runs start their frame loops together: wait for the others to load
     from pathlib import Path as _P
-    barrier, peers = _P(sys.argv[6]), int(sys.argv[7])
+    barrier, peers = _P(sys.argv[7]), int(sys.argv[8])
     (barrier / _P(work).name).touch()
     while len(list(barrier.iterdir())) < peers:
         time.sleep(0.01)
@@ -95,11 +102,12 @@ t1 = time.perf_counter()
 import pyarrow.parquet as pq
 from pathlib import Path
 shard = next(Path(work).glob("ingest/crops/*/*.parquet"))
-found = pq.read_table(shard, columns=["face_found", "crop_jpeg"])
+found = pq.read_table(shard, columns=["face_found", "tracked", "crop_jpeg"])
 with_crop = sum(1 for c in found.column("crop_jpeg").to_pylist() if c is not None)
+detected = sum(1 for t in found.column("tracked").to_pylist() if not t) // 2  # two rows a frame
 print(json.dumps({
     "status": out.status, "frames": out.frames, "reason": out.reason, "take_s": t1 - t0,
-    "crop_share": with_crop / max(1, 2 * out.frames),
+    "crop_share": with_crop / max(1, 2 * out.frames), "detected_share": detected / max(1, out.frames),
     "loop_s": marks["loop_end"] - marks["loop_start"], "loop_cpu_s": marks["cpu_end"] - marks["cpu_start"],
     "loop_start_epoch": marks["loop_start_epoch"], "loop_end_epoch": marks["loop_end_epoch"],
     "rss_60_mb": marks.get("rss_60_mb"), "rss_peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
@@ -290,14 +298,18 @@ def stage_profile(video: Path, every_n: int) -> None:
         print(f"    {name:48s} {1000 * sec / n:6.2f}")
 
 
-def ingest_once(session: Path, work: Path, every_n: int, threads: int = 0) -> dict:
-    (out,) = ingest_concurrently(session, [work], every_n, threads)
+def ingest_once(session: Path, work: Path, every_n: int, segments: int) -> dict:
+    """One take alone, with the decoder threads ``ciskit ingest`` gives a lone take (capture.ingest_pool)."""
+    (out,) = ingest_concurrently(session, [work], every_n, ingest_pool(1, segments=segments)[1], segments)
     return out
 
 
-def ingest_concurrently(session: Path, works: list[Path], every_n: int, threads: int) -> list[dict]:
+def ingest_concurrently(
+    session: Path, works: list[Path], every_n: int, threads: int, segments: int
+) -> list[dict]:
     """Ingest the take once per work dir, all at the same time, each in a fresh process (as the pool's
-    workers do); ``threads`` is each decoder's thread count (0: FFmpeg's AUTO)."""
+    workers do); ``threads`` is each decoder's thread count (0: FFmpeg's AUTO), ``segments`` each take's
+    (IngestOptions.segments)."""
     for work in works:
         shutil.rmtree(work, ignore_errors=True)
     barrier = works[0].parent / ".barrier"
@@ -307,6 +319,7 @@ def ingest_concurrently(session: Path, works: list[Path], every_n: int, threads:
     procs = [
         subprocess.Popen(
             [sys.executable, "-c", CHILD, str(REPO), str(session), str(work), str(every_n), str(threads)]
+            + [str(segments)]
             + sync,
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
@@ -336,12 +349,19 @@ def probe(video: Path) -> tuple[int, float, str]:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, default=REPO / "bench-output" / "ingest")
-    ap.add_argument("--duration-s", type=float, default=3.0)
+    # the protocol's take length: a take this long has the simulator's blinks, glances and blurs at their
+    # real rates, and every blink frame is a face detection (capture.eyes); a 3 s take has none of them
+    ap.add_argument("--duration-s", type=float, default=15.0)
     ap.add_argument("--crf", type=int, default=18, help="simulator encoder quality (18: ~phone bitrates)")
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--every-n", type=int, default=30)
     ap.add_argument("--codecs", default="h264,hevc")
-    ap.add_argument("--long-hevc-s", type=float, default=15.0, help="peak RSS of a take this long (0: skip)")
+    ap.add_argument(
+        "--long-hevc-s",
+        type=float,
+        default=15.0,
+        help="peak RSS of a take this long, the HEVC take repeated (0 or no longer than --duration-s: skip)",
+    )
     ap.add_argument(
         "--hevc-bitrate",
         default="50M",
@@ -362,13 +382,21 @@ def main() -> int:
     ap.add_argument(
         "--pool",
         type=int,
-        default=os.cpu_count() or 1,
-        help="also ingest this many copies of the take at once, as ciskit ingest's pool does (0/1: skip)",
+        default=STUDY_WORKERS,
+        help="also ingest this many copies of the take at once, as ciskit ingest's pool does (default: its "
+        "workers for a study on these cores; 0/1: skip)",
+    )
+    ap.add_argument(
+        "--segments",
+        type=int,
+        default=IngestOptions().segments,
+        help="segments each take is decoded in at once (IngestOptions.segments, default 1: one decoder a "
+        "take; 2: a lone take on two threads, as ciskit ingest --segments 2)",
     )
     ap.add_argument(
         "--pool-threads",
         type=int,
-        default=POOL_DECODE_THREADS,
+        default=STUDY_THREADS,
         help="decoder threads of each pooled ingest (0: FFmpeg's AUTO)",
     )
     args = ap.parse_args()
@@ -398,7 +426,7 @@ def main() -> int:
         ff, loop, take, rss, rss60, ff_cpu, in_cpu, ratios = [], [], [], [], [], [], [], []
         work = args.out / f"work-{codec.replace('@', '-')}"
         runs = between_ffmpeg_runs(
-            video, frames, args.repeats, partial(ingest_once, session, work, args.every_n)
+            video, frames, args.repeats, partial(ingest_once, session, work, args.every_n, args.segments)
         )
         for i, (r, f, f_cpu) in enumerate(runs):
             ff.append(f)
@@ -413,7 +441,8 @@ def main() -> int:
                 f"  run {i + 1}: ffmpeg {f:6.1f} fps | ingest loop {loop[-1]:6.1f} fps, whole take "
                 f"{take[-1]:6.1f} fps | ratio {ratios[-1]:.3f} | CPU per frame: ffmpeg {f_cpu:.1f} ms, "
                 f"ingest {in_cpu[-1]:.1f} ms | RSS {rss60[-1]:.0f} MB at frame 60, peak {rss[-1]:.0f} MB | "
-                f"eye crops in {100 * r['crop_share']:.0f} % of eye-frames",
+                f"eye crops in {100 * r['crop_share']:.0f} % of eye-frames, face detections on "
+                f"{100 * r['detected_share']:.0f} % of frames",
                 flush=True,
             )
             if r["crop_share"] < 0.5:
@@ -433,7 +462,7 @@ def main() -> int:
         if args.pool > 1:
             summary.append(pooled(args, codec, session, video, frames))
         time.sleep(1)
-    if args.long_hevc_s and args.hevc_bitrate:
+    if args.long_hevc_s > args.duration_s and args.hevc_bitrate:
         summary.append(long_take_rss(args, f"hevc@{args.hevc_bitrate}"))
     print(
         "\ncodec       ffmpeg_fps  ingest_loop_fps  ingest_take_fps  ratio  cpu_ratio  peak_rss_mb"
@@ -462,7 +491,7 @@ def pooled(args: argparse.Namespace, codec: str, session: Path, video: Path, fra
         video,
         frames,
         args.repeats,
-        partial(ingest_concurrently, session, works, args.every_n, args.pool_threads),
+        partial(ingest_concurrently, session, works, args.every_n, args.pool_threads, args.segments),
     )
     for i, (outs, f, f_cpu) in enumerate(runs):
         span = max(o["loop_end_epoch"] for o in outs) - min(o["loop_start_epoch"] for o in outs)
@@ -516,7 +545,7 @@ def long_take_rss(args: argparse.Namespace, codec: str) -> tuple:
     frames, mbps, desc = probe(long_video)
     print(f"\n{codec} long: {desc}, {frames} frames, {mbps:.0f} Mbit/s (the take repeated)")
     f, f_cpu = ffmpeg_fps(long_video, frames)
-    r = ingest_once(dst, args.out / "work-long", args.every_n)
+    r = ingest_once(dst, args.out / "work-long", args.every_n, args.segments)
     loop = r["frames"] / r["loop_s"]
     print(
         f"  ffmpeg {f:6.1f} fps | ingest loop {loop:6.1f} fps | RSS {r['rss_60_mb']:.0f} MB at frame 60, "
