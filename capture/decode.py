@@ -76,7 +76,7 @@ def plan_segments(
         ]
         if fits:
             starts.append(min(fits, key=lambda k: (abs(k[0] - want), k[0])))
-    stops = [(k[0], k[1]) for k in starts[1:]] + [(frame_count, None)]
+    stops: list[tuple[int, int | None]] = [*starts[1:], (frame_count, None)]
     return tuple(Segment(k[0], k[1], i, p) for k, (i, p) in zip(starts, stops, strict=True))
 
 

@@ -90,7 +90,7 @@ def ingest_pool(
         memory = available_memory_bytes() if memory_bytes is None else memory_bytes
         by_memory = cores if memory is None else max(1, memory // (WORKER_MEMORY_BYTES * segments))
         workers = max(1, min(-(-cores // segments), takes, by_memory))
-    fills = max(workers, 1) * segments >= cores and takes * segments >= cores
+    fills = workers * segments >= cores and takes * segments >= cores
     return workers, POOL_DECODE_THREADS if fills else 0
 
 
