@@ -124,13 +124,18 @@ class IngestOptions:
     segments: int = 1
 
     def __post_init__(self) -> None:
-        if (
-            self.every_n < 1
-            or not 16 <= self.crop_px <= 1024
-            or not 1 <= self.jpeg_quality <= 100
-            or not 1 <= self.segments <= 16
-        ):
-            raise CaptureError(f"bad ingest options {self}", reason="bad_options")
+        bad = [
+            f"{name} {value} (allowed: {lo}-{hi})"
+            for name, value, lo, hi in (
+                ("every_n", self.every_n, 1, 1 << 30),
+                ("crop_px", self.crop_px, 16, 1024),
+                ("jpeg_quality", self.jpeg_quality, 1, 100),
+                ("segments", self.segments, 1, 16),
+            )
+            if not lo <= value <= hi
+        ]
+        if bad:
+            raise CaptureError(f"bad ingest options: {', '.join(bad)}", reason="bad_options")
 
     def version(self) -> str:
         model = Path(self.model_path) if self.model_path else default_model_path()

@@ -90,6 +90,17 @@ def test_unknown_engine_and_bad_options() -> None:
         run_tasks(square_or_fail, [1], address="10.0.0.1:6379")
 
 
+def test_bad_ingest_options_are_refused_by_name() -> None:
+    from capture import IngestOptions
+    from capture.records import CaptureError
+
+    with pytest.raises(CaptureError, match=r"segments 0 \(allowed: 1-16\)") as err:
+        IngestOptions(segments=0)
+    assert err.value.reason == "bad_options"
+    with pytest.raises(CaptureError, match=r"crop_px 8 .*, jpeg_quality 0 "):
+        IngestOptions(crop_px=8, jpeg_quality=0)
+
+
 @pytest.fixture(scope="module")
 def session(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     from tests.conftest import SHARED_DATA
