@@ -132,12 +132,14 @@ def test_small_conversions_reuse_one_frame_and_equal_a_fresh_one(tmp_path: Path,
         assert np.array_equal(g, w)
 
 
-@pytest.mark.parametrize("codec", ["h264", "hevc10"])
-def test_segments_decode_the_frames_one_decoder_does(tmp_path: Path, codec: str) -> None:
+@pytest.mark.parametrize(("codec", "vfr"), [("h264", False), ("hevc10", False), ("h264", True)])
+def test_segments_decode_the_frames_one_decoder_does(tmp_path: Path, codec: str, vfr: bool) -> None:
     """A keyframe every 12 frames with B-frames between (HEVC: open GOPs, whose leading frames are stored
-    after their keyframe): the segments' frames, indices, times and pixels, one after the other, are the
-    whole video's."""
-    path = encode_video(tmp_path / "v.mp4", _frames(40), fps=30, codec=codec, gop=12)
+    after their keyframe; and a variable frame rate, as phones record): the segments' frames, indices,
+    times and pixels, one after the other, are the whole video's."""
+    rng = np.random.default_rng(5)
+    times = list(np.cumsum(rng.integers(12, 30, 40)) / 600 - 12 / 600) if vfr else None
+    path = encode_video(tmp_path / "v.mp4", _frames(40), fps=30, codec=codec, gop=12, times_s=times)
     probe = probe_video(path)
     assert [k[0] for k in probe.keyframes] == [0, 12, 24, 36]
     segments = plan_segments(probe.frame_count, probe.keyframes, 3, min_frames=4)
@@ -150,6 +152,8 @@ def test_segments_decode_the_frames_one_decoder_does(tmp_path: Path, codec: str)
     parts = [seen(iter_frames(path, segment=s, prefetch=2)) for s in segments]
     assert [len(p) for p in parts] == [s.frames for s in segments]
     assert [f for p in parts for f in p] == whole
+    if times is not None:
+        assert probe.variable_frame_rate and [f[1] for f in whole] == pytest.approx(times, abs=1e-9)
 
 
 def test_segments_are_cut_at_the_keyframes_nearest_equal_shares() -> None:
