@@ -1,7 +1,7 @@
 """Ingest throughput against ffmpeg's own decoder, on simulated 4K/60 takes (H.264 and HEVC Main10).
 
 For each codec: the simulator renders one take (``ciskit simulate paper``, field S2, 4K/60, 15 s: the
-protocol's length, with the blinks, glances and blurs a real take has; each blink frame costs a face
+protocol's length, with the blinks, occlusions and blurs a real take has; each blink frame costs a face
 detection); then, in the same run and on the same cores, alternately
 
 * ``ffmpeg -benchmark -i TAKE -f null -`` (default threads): frames / its own rtime;
@@ -47,9 +47,6 @@ from typing import TypeVar
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 from capture.ingest import IngestOptions, ingest_pool  # noqa: E402
-
-# how ``ciskit ingest`` runs a study here: workers and decoder threads each (a take a worker, by default)
-STUDY_WORKERS, STUDY_THREADS = ingest_pool(1 << 20, segments=IngestOptions().segments)
 
 T = TypeVar("T")
 
@@ -349,7 +346,7 @@ def probe(video: Path) -> tuple[int, float, str]:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, default=REPO / "bench-output" / "ingest")
-    # the protocol's take length: a take this long has the simulator's blinks, glances and blurs at their
+    # the protocol's take length: a take this long has the simulator's blinks, occlusions and blurs at their
     # real rates, and every blink frame is a face detection (capture.eyes); a 3 s take has none of them
     ap.add_argument("--duration-s", type=float, default=15.0)
     ap.add_argument("--crf", type=int, default=18, help="simulator encoder quality (18: ~phone bitrates)")
@@ -382,9 +379,9 @@ def main() -> int:
     ap.add_argument(
         "--pool",
         type=int,
-        default=STUDY_WORKERS,
+        default=None,
         help="also ingest this many copies of the take at once, as ciskit ingest's pool does (default: its "
-        "workers for a study on these cores; 0/1: skip)",
+        "workers for a study on these cores with --segments; 0/1: skip)",
     )
     ap.add_argument(
         "--segments",
@@ -396,10 +393,14 @@ def main() -> int:
     ap.add_argument(
         "--pool-threads",
         type=int,
-        default=STUDY_THREADS,
-        help="decoder threads of each pooled ingest (0: FFmpeg's AUTO)",
+        default=None,
+        help="decoder threads of each pooled ingest (default: the study's; 0: FFmpeg's AUTO)",
     )
     args = ap.parse_args()
+    # how ``ciskit ingest`` runs a study here with these segments: workers, and decoder threads each
+    study_workers, study_threads = ingest_pool(1 << 20, segments=args.segments)
+    args.pool = study_workers if args.pool is None else args.pool
+    args.pool_threads = study_threads if args.pool_threads is None else args.pool_threads
     if shutil.which("ffmpeg") is None:
         print(
             "ingest_bench: ffmpeg is not installed; it is the null-decode reference.\n"

@@ -101,24 +101,30 @@ def test_bad_ingest_options_are_refused_by_name() -> None:
         IngestOptions(crop_px=8, jpeg_quality=0)
 
 
+def _face_session(
+    d: Path, shared_data: Path, takes: int, frames: int, gop: int | None = None
+) -> tuple[Path, Path]:
+    """A session of ``takes`` takes of the moving real face (``frames`` frames, a keyframe every ``gop``),
+    each with a tag photo, and the small protocol's YAML beside it."""
+    base, _ = face_scene(shared_data)
+    video = encode_video(d / "v.mp4", moving_frames(base, frames), fps=30, gop=gop)
+    photo = write_png(
+        d / "tag.png", posed_tag_photo(2, 0.30, rotation_xyz(20, 10, 0), np.array([0.0, 0.0, 1.0]))
+    )
+    ids = DEMO_TAKES[:takes]
+    sess = make_session(d / "S01-D2", dict.fromkeys(ids, video), dict.fromkeys(ids, photo))
+    proto = d / "small.yaml"
+    proto.write_text(small_protocol_yaml())
+    return sess, proto
+
+
 @pytest.fixture(scope="module")
 def session(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     from tests.conftest import SHARED_DATA
 
     if not SHARED_DATA.is_dir():
         pytest.skip("real test data missing")
-    d = tmp_path_factory.mktemp("resume")
-    base, _ = face_scene(SHARED_DATA)
-    video = encode_video(d / "v.mp4", moving_frames(base, 20), fps=30)
-    photo = write_png(
-        d / "tag.png",
-        posed_tag_photo(2, 0.30, rotation_xyz(20, 10, 0), __import__("numpy").array([0.0, 0.0, 1.0])),
-    )
-    takes = DEMO_TAKES[:6]
-    sess = make_session(d / "S01-D2", dict.fromkeys(takes, video), dict.fromkeys(takes, photo))
-    proto = d / "small.yaml"
-    proto.write_text(small_protocol_yaml())
-    return sess, proto
+    return _face_session(tmp_path_factory.mktemp("resume"), SHARED_DATA, takes=6, frames=20)
 
 
 def test_takes_are_cut_the_same_way_whatever_the_pool(tmp_path: Path, shared_data: Path) -> None:
@@ -127,15 +133,7 @@ def test_takes_are_cut_the_same_way_whatever_the_pool(tmp_path: Path, shared_dat
     ingest version differs, so a change of segments re-ingests."""
     from ciskit.cli import main
 
-    base, _ = face_scene(shared_data)
-    video = encode_video(tmp_path / "v.mp4", moving_frames(base, 64), fps=30, gop=32)
-    photo = write_png(
-        tmp_path / "tag.png", posed_tag_photo(2, 0.30, rotation_xyz(20, 10, 0), np.array([0, 0, 1.0]))
-    )
-    takes = DEMO_TAKES[:2]
-    sess = make_session(tmp_path / "S01-D2", dict.fromkeys(takes, video), dict.fromkeys(takes, photo))
-    proto = tmp_path / "small.yaml"
-    proto.write_text(small_protocol_yaml())
+    sess, proto = _face_session(tmp_path, shared_data, takes=2, frames=64, gop=32)
     common = ["--protocol", str(proto), "--every-n", "10"]
     runs = {
         "inproc": ["--workers", "0", "--segments", "2"],
