@@ -54,7 +54,12 @@ def encode_video(
     elif codec == "hevc10":
         stream = container.add_stream("libx265", rate=rate)
         stream.pix_fmt = "yuv420p10le"
-        gop_params = f":keyint={gop}:min-keyint={gop}:scenecut=0:bframes=3:open-gop=1" if gop else ""
+        # Without a GOP asked for, no B-frames: FFmpeg's libx265 wrapper then gives a 2-frame take's first packet
+        # an uninitialised dts now and then (5 of 60 encodes here), which the MP4 muxer refuses with
+        # "Not yet implemented in FFmpeg, patches welcome"; 0 of 60 without B-frames, or from 3 frames up
+        gop_params = (
+            f":keyint={gop}:min-keyint={gop}:scenecut=0:bframes=3:open-gop=1" if gop else ":bframes=0"
+        )
         stream.options = {"preset": "ultrafast", "crf": "18", "x265-params": "log-level=error" + gop_params}
         cc = stream.codec_context
         cc.color_primaries = 9  # BT.2020
