@@ -7,7 +7,7 @@ detection); then, in the same run and on the same cores, alternately
 * ``ffmpeg -benchmark -i TAKE -f null -`` (default threads): frames / its own rtime;
 * ingest of that take in a fresh process (the pure per-take function; ``capture.ingest_take``, in
   ``--segments`` segments at once, default 1, with the decoder threads ``ciskit ingest`` gives a lone
-  take):
+  take; ``--interpolate-blinks`` as ``ciskit ingest --interpolate-blinks``):
   frames per second of the frame loop (decode, eyes, crops, measurements), of the whole take (with hashing,
   probe, the 12 MP AprilTag photo and writing), and the peak RSS, with the RSS after the first tenth of the
   frames to show memory does not grow with the take.
@@ -66,14 +66,14 @@ CHILD = (
     + r"""
 import capture.crops as crops
 from capture import IngestOptions, ingest_take, plan_ingest
-session, work, every_n, threads = sys.argv[2], sys.argv[3], int(sys.argv[4]), int(sys.argv[5])
-opts = IngestOptions(every_n=every_n, strict=False, decode_threads=threads, segments=int(sys.argv[6]))
+session, work, chosen, threads = sys.argv[2], sys.argv[3], json.loads(sys.argv[4]), int(sys.argv[5])
+opts = IngestOptions(strict=False, decode_threads=threads, **chosen)
 (job,) = plan_ingest([session], work, strict=False, options=opts).jobs
 for slot in range(opts.segments):  # model loading is a once-per-worker cost, not a per-take one
     crops.shared_locator(None, slot)
-if len(sys.argv) > 8:  # concurrent runs start their frame loops together: wait for the others to load
+if len(sys.argv) > 7:  # concurrent runs start their frame loops together: wait for the others to load
     from pathlib import Path as _P
-    barrier, peers = _P(sys.argv[7]), int(sys.argv[8])
+    barrier, peers = _P(sys.argv[6]), int(sys.argv[7])
     (barrier / _P(work).name).touch()
     while len(list(barrier.iterdir())) < peers:
         time.sleep(0.01)
@@ -158,10 +158,13 @@ eyes.EyeFinder.locate = timed(on_cpu, "eye locator, main thread (fits included)"
 eyes.FaceLocator.detect = timed(wall, "MediaPipe + BlazeFace (wall, main thread waits)", eyes.FaceLocator.detect)
 crops.shared_locator(None)
 t0, c0 = time.perf_counter(), cpu()
-rows = crops.crop_video(sys.argv[2], "take", "session", every_n=int(sys.argv[3]))
+chosen = json.loads(sys.argv[3])
+rows = crops.crop_video(
+    sys.argv[2], "take", "session", every_n=chosen["every_n"], interpolate_blinks=chosen["interpolate_blinks"]
+)
 wall, cpu_total = time.perf_counter() - t0, cpu() - c0
 print(json.dumps({"frames": rows.frames, "wall_s": wall, "cpu_s": cpu_total, "stages_s": cpu_s,
-                  "detections": rows.finder_stats.detections}))
+                  "detections": rows.finder_stats.detections, "interpolated": rows.finder_stats.interpolated}))
 """
 )
 
@@ -283,30 +286,30 @@ def decode_ceiling(video: Path, frames: int, repeats: int, codec: str) -> tuple:
     )
 
 
-def stage_profile(video: Path, every_n: int) -> None:
-    """Print where one ingest of ``video`` spends its CPU, per frame (:data:`STAGES_CHILD`)."""
-    r = run_child(f"stage profile of {video}", STAGES_CHILD, video, every_n)
+def stage_profile(video: Path, options: dict) -> None:
+    """Print where one ingest of ``video`` spends its CPU, per frame (:data:`STAGES_CHILD`); ``options``:
+    IngestOptions fields (every_n, interpolate_blinks; segments is not used here)."""
+    r = run_child(f"stage profile of {video}", STAGES_CHILD, video, json.dumps(options))
     n = r["frames"]
     print(
-        f"  stages, ms of CPU a frame ({n} frames, {r['detections']} detections; process "
+        f"  stages, ms of CPU a frame ({n} frames, {r['detections']} detections, {r['interpolated']} blink "
+        f"frames interpolated; process "
         f"{1000 * r['cpu_s'] / n:.1f} ms CPU, {1000 * r['wall_s'] / n:.1f} ms wall a frame):"
     )
     for name, sec in sorted(r["stages_s"].items(), key=lambda kv: -kv[1]):
         print(f"    {name:48s} {1000 * sec / n:6.2f}")
 
 
-def ingest_once(session: Path, work: Path, every_n: int, segments: int) -> dict:
+def ingest_once(session: Path, work: Path, options: dict) -> dict:
     """One take alone, with the decoder threads ``ciskit ingest`` gives a lone take (capture.ingest_pool)."""
-    (out,) = ingest_concurrently(session, [work], every_n, ingest_pool(1, segments=segments)[1], segments)
+    (out,) = ingest_concurrently(session, [work], options, ingest_pool(1, segments=options["segments"])[1])
     return out
 
 
-def ingest_concurrently(
-    session: Path, works: list[Path], every_n: int, threads: int, segments: int
-) -> list[dict]:
+def ingest_concurrently(session: Path, works: list[Path], options: dict, threads: int) -> list[dict]:
     """Ingest the take once per work dir, all at the same time, each in a fresh process (as the pool's
-    workers do); ``threads`` is each decoder's thread count (0: FFmpeg's AUTO), ``segments`` each take's
-    (IngestOptions.segments)."""
+    workers do); ``options``: IngestOptions fields (every_n, segments, interpolate_blinks); ``threads`` is
+    each decoder's thread count (0: FFmpeg's AUTO)."""
     for work in works:
         shutil.rmtree(work, ignore_errors=True)
     barrier = works[0].parent / ".barrier"
@@ -315,8 +318,16 @@ def ingest_concurrently(
     sync = [str(barrier), str(len(works))] if len(works) > 1 else []
     procs = [
         subprocess.Popen(
-            [sys.executable, "-c", CHILD, str(REPO), str(session), str(work), str(every_n), str(threads)]
-            + [str(segments)]
+            [
+                sys.executable,
+                "-c",
+                CHILD,
+                str(REPO),
+                str(session),
+                str(work),
+                json.dumps(options),
+                str(threads),
+            ]
             + sync,
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
@@ -341,6 +352,11 @@ def probe(video: Path) -> tuple[int, float, str]:
     p = probe_video(video)
     mbps = video.stat().st_size * 8 / p.duration_s / 1e6
     return p.frame_count, mbps, f"{p.codec} {p.profile} {p.pix_fmt} {p.width}x{p.height} {p.fps:.0f} fps"
+
+
+def ingest_options(args: argparse.Namespace) -> dict:
+    """The IngestOptions fields the bench's ingests take from its arguments (the rest as ciskit ingest's)."""
+    return {"every_n": args.every_n, "segments": args.segments, "interpolate_blinks": args.interpolate_blinks}
 
 
 def main() -> int:
@@ -396,7 +412,14 @@ def main() -> int:
         default=None,
         help="decoder threads of each pooled ingest (default: the study's; 0: FFmpeg's AUTO)",
     )
+    ap.add_argument(
+        "--interpolate-blinks",
+        action=argparse.BooleanOptionalAction,
+        default=IngestOptions().interpolate_blinks,
+        help="every other frame of a blink interpolated, not detected (IngestOptions.interpolate_blinks)",
+    )
     args = ap.parse_args()
+    options = ingest_options(args)
     # how ``ciskit ingest`` runs a study here with these segments: workers, and decoder threads each
     study_workers, study_threads = ingest_pool(1 << 20, segments=args.segments)
     args.pool = study_workers if args.pool is None else args.pool
@@ -426,9 +449,7 @@ def main() -> int:
         print(f"\n{codec}: {video.name}: {desc}, {frames} frames, {mbps:.0f} Mbit/s")
         ff, loop, take, rss, rss60, ff_cpu, in_cpu, ratios = [], [], [], [], [], [], [], []
         work = args.out / f"work-{codec.replace('@', '-')}"
-        runs = between_ffmpeg_runs(
-            video, frames, args.repeats, partial(ingest_once, session, work, args.every_n, args.segments)
-        )
+        runs = between_ffmpeg_runs(video, frames, args.repeats, partial(ingest_once, session, work, options))
         for i, (r, f, f_cpu) in enumerate(runs):
             ff.append(f)
             ff_cpu.append(f_cpu)
@@ -459,7 +480,7 @@ def main() -> int:
         if args.decode_only:
             summary.append(decode_ceiling(video, frames, args.repeats, codec))
         if args.stages:
-            stage_profile(video, args.every_n)
+            stage_profile(video, options)
         if args.pool > 1:
             summary.append(pooled(args, codec, session, video, frames))
         time.sleep(1)
@@ -482,6 +503,7 @@ def pooled(args: argparse.Namespace, codec: str, session: Path, video: Path, fra
     decoder threads: the study's throughput (46,000 takes keep every worker busy) against ffmpeg's
     null decode of one copy with all its threads. Frames per second of all of them together: their frames
     over the time from the first frame loop's start to the last one's end."""
+    options = ingest_options(args)
     label = f"{codec} x{args.pool}"
     print(
         f"\n{label}: {args.pool} ingests of the take at once, {args.pool_threads or 'AUTO'} decoder thread(s) each"
@@ -492,7 +514,7 @@ def pooled(args: argparse.Namespace, codec: str, session: Path, video: Path, fra
         video,
         frames,
         args.repeats,
-        partial(ingest_concurrently, session, works, args.every_n, args.pool_threads, args.segments),
+        partial(ingest_concurrently, session, works, options, args.pool_threads),
     )
     for i, (outs, f, f_cpu) in enumerate(runs):
         span = max(o["loop_end_epoch"] for o in outs) - min(o["loop_start_epoch"] for o in outs)
@@ -516,6 +538,7 @@ def pooled(args: argparse.Namespace, codec: str, session: Path, video: Path, fra
 
 def long_take_rss(args: argparse.Namespace, codec: str) -> tuple:
     """Peak RSS of a long take: the HEVC take repeated (stream copy) to ``--long-hevc-s`` seconds."""
+    options = ingest_options(args)
     src = next((args.out / f"sim-{codec.replace('@', '-')}").glob("*/session.yaml")).parent
     dst = args.out / f"sim-{codec.replace('@', '-')}-long" / src.name
     video = next((src / "videos").glob("*.mp4"))
@@ -546,7 +569,7 @@ def long_take_rss(args: argparse.Namespace, codec: str) -> tuple:
     frames, mbps, desc = probe(long_video)
     print(f"\n{codec} long: {desc}, {frames} frames, {mbps:.0f} Mbit/s (the take repeated)")
     f, f_cpu = ffmpeg_fps(long_video, frames)
-    r = ingest_once(dst, args.out / "work-long", args.every_n, args.segments)
+    r = ingest_once(dst, args.out / "work-long", options)
     loop = r["frames"] / r["loop_s"]
     print(
         f"  ffmpeg {f:6.1f} fps | ingest loop {loop:6.1f} fps | RSS {r['rss_60_mb']:.0f} MB at frame 60, "

@@ -255,13 +255,14 @@ def crop_video(
     decode_threads: int = 0,
     prefetch: int = DECODE_PREFETCH,
     segments: Sequence[Segment] = (),
+    interpolate_blinks: bool = False,
 ) -> CropRows:
     """Decode ``video`` once: find both eyes per frame, cut, encode and measure their crops.
 
     With two or more ``segments`` (:func:`capture.decode.plan_segments`), each is decoded and located on
     a thread of its own, with its own decoder, eye locator and tracker, started afresh at its keyframe as
     at a take's start; the rows come back in frame order. The frames before the first cut are located
-    exactly as without segments. Sets OpenCV to one thread for this process: its small per-crop
+    exactly as without segments. ``interpolate_blinks``: see :meth:`capture.eyes.EyeFinder.locate_all`. Sets OpenCV to one thread for this process: its small per-crop
     operations only lose time to thread hand-offs while the decoders keep the cores busy.
     """
     cv2.setNumThreads(1)
@@ -270,7 +271,7 @@ def crop_video(
     def run(slot: int, segment: Segment | None) -> _SegmentRows:
         finder = EyeFinder(shared_locator(model_path, slot), every_n=every_n)
         frames = iter_frames(video, threads=decode_threads, prefetch=prefetch, segment=segment)
-        done = _crop_frames(frames, finder, crop_px, jpeg_quality)
+        done = _crop_frames(frames, finder, crop_px, jpeg_quality, interpolate_blinks)
         if segment is not None and segment.stop_pts is not None and done.frames != segment.frames:
             raise DecodeError(
                 f"{video}: truncated: frames {segment.start_index}-{segment.stop_index - 1} decoded "
@@ -318,9 +319,10 @@ class _SegmentRows:
 
 
 def _crop_frames(
-    decoded: Iterator[DecodedFrame], finder: EyeFinder, crop_px: int, jpeg_quality: int
+    decoded: Iterator[DecodedFrame], finder: EyeFinder, crop_px: int, jpeg_quality: int, interpolate: bool
 ) -> _SegmentRows:
-    """Both eyes of every frame of ``decoded``: located, cut, encoded and measured."""
+    """Both eyes of every frame of ``decoded``: located (``interpolate``: EyeFinder.locate_all's), cut,
+    encoded and measured."""
     px_per_mm = crop_px_per_mm(crop_px)
     frames = crops = 0
     # one tuple per row in _ROW_COLUMNS order (a dict per row cost ~0.3 ms a frame); JPEG and measurements
@@ -333,8 +335,7 @@ def _crop_frames(
     # crop cost ~70 us of hand-over each), at most _PENDING frames wait.
     finishing: list[tuple[list[int], Future[list[tuple[bytes, CropMeasures]]]]] = []
     with ThreadPoolExecutor(max_workers=1, thread_name_prefix="crop-finish") as pool:
-        for frame in decoded:
-            found = finder.locate(frame)
+        for frame, found in finder.locate_all(decoded, interpolate):
             iod = found.inter_ocular_px
             tracked = not found.detected
             cut_rows: list[int] = []

@@ -9,7 +9,9 @@ a weak match re-detects at once, and so does an eye the last detection saw narro
 between two close detections (they are moving, and a tracked frame would carry their old place). At every
 scheduled detection the tracker's prediction is compared with the detection, and the interval halves when
 tracking drifted by more than ``TRACK_TOLERANCE_RADII`` iris radii, doubling back towards ``every_n`` while
-it holds: tracking is used only where it is as accurate.
+it holds: tracking is used only where it is as accurate. In a blink (the lids still moving after a detection),
+:meth:`EyeFinder.locate_all` holds every other frame back and interpolates it between the detections on the
+frames either side of it, instead of detecting on every frame.
 
 All coordinates in results are full-resolution pixels in display orientation (pixel centres at integers).
 """
@@ -24,6 +26,7 @@ import math
 import os
 import threading
 import zipfile
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -56,6 +59,11 @@ TRACK_MIN_OPENNESS = 0.4
 # while its lids are still low, and a tracked stretch of 30 frames carried those lids over the iris:
 # the spot search then read the iris under the real lid as spot, 2.7 x its size, on a 4K take)
 TRACK_LIDS_MOVING = 0.04
+# In such a stretch of re-detections every other frame is interpolated between the detections on the frames
+# either side of it (EyeFinder.locate_all), where each eye moved at most this many iris radii between the two:
+# a blink moves the lids, not the eye (on the 15 s 4K bench take 35 of 41 held frames were interpolated; the
+# other 6 were detected after all). That takes 20-27 of its 120 detections off (docs/ingest.md, "Blinks").
+INTERPOLATE_MAX_SHIFT_RADII = 0.5
 
 # MediaPipe's 478-point topology: (iris centre, iris ring, upper lid, lower lid) per eye. The subject's
 # right eye is on the image's left in an unmirrored picture: 468-472 / 33-133; the left is 473-477 / 362-263.
@@ -703,6 +711,32 @@ def fissure_width_px(eye: EyeState) -> float | None:
     return w if w > 0 else None
 
 
+def _interpolated(before: EyeState, after: EyeState, w: float) -> EyeState:
+    """An eye a share ``w`` of the way in time from ``before`` to ``after`` (two detections)."""
+
+    def mix(a: float, b: float) -> float:
+        return (1 - w) * a + w * b
+
+    def maybe(a: float | None, b: float | None) -> float | None:
+        return None if a is None or b is None else mix(a, b)
+
+    fitted = None if before.fitted is None and after.fitted is None else bool(before.fitted and after.fitted)
+    return EyeState(
+        eye=before.eye,
+        x_px=mix(before.x_px, after.x_px),
+        y_px=mix(before.y_px, after.y_px),
+        radius_px=mix(before.radius_px, after.radius_px),
+        openness=mix(before.openness, after.openness),
+        blink_score=maybe(before.blink_score, after.blink_score),
+        upper_lid=(1 - w) * before.upper_lid + w * after.upper_lid,
+        lower_lid=(1 - w) * before.lower_lid + w * after.lower_lid,
+        tracked=True,
+        refined=before.refined and after.refined,
+        vertical_radius_px=maybe(before.vertical_radius_px, after.vertical_radius_px),
+        fitted=fitted,
+    )
+
+
 @dataclass
 class FinderStats:
     """How the finder spent its frames, for logs and the benchmark."""
@@ -716,6 +750,8 @@ class FinderStats:
     max_drift_radii: float = 0.0
     refined: int = 0
     refitted: int = 0  # tracked frames whose unfitted eye got a limbus fit (EyeFinder._refit_unfitted)
+    interpolated: int = 0  # frames of a blink interpolated between the detections beside them
+    held_detected: int = 0  # held frames detected after all (EyeFinder._between), counted in detections too
 
 
 def merged_stats(parts: list[FinderStats]) -> FinderStats:
@@ -752,12 +788,92 @@ class EyeFinder:
         # eyes have lids, else in pixels (_width): see _refine
         self.widths: dict[str, list[float]] = {e: [] for e in EYES}
         self._per_width: bool | None = None
+        self._state_time_s = 0.0  # the time of the frame ``state`` belongs to
+        self._after_held = False  # the frame being located follows a held one (locate_all, _note_lids)
 
-    def locate(self, frame: DecodedFrame) -> FrameEyes:
-        """Both eyes of the next frame of the take (frames must come in order)."""
+    def locate_all(
+        self, frames: Iterable[DecodedFrame], interpolate: bool = False
+    ) -> Iterator[tuple[DecodedFrame, FrameEyes]]:
+        """Both eyes of every frame of a take, in order, as (frame, eyes).
+
+        With ``interpolate``, in a stretch of re-detections (a blink: each of its frames is a detection, see
+        :meth:`locate`) every other frame is held until the next one is detected, then interpolated between
+        the detections either side of it (:meth:`_between`). One decoded frame more is held in memory.
+        """
+        held: tuple[DecodedFrame, FrameEyes, float] | None = None  # (frame, the detection before, its time)
+        for frame in frames:
+            if held is None and interpolate and self._may_hold(frame):
+                assert self.state is not None
+                held = (frame, self.state, self._state_time_s)
+                self.stats.frames += 1
+                self.since += 1
+                continue
+            self._after_held = held is not None
+            found = self.locate(frame, force=held is not None)
+            if held is not None:
+                yield held[0], self._between(held[0], held[1], held[2], frame.time_s, found)
+                held = None
+            yield frame, found
+        if held is not None:  # the take's last frame: nothing after it to interpolate to, so detected
+            self.stats.frames -= 1
+            self.since -= 1
+            yield held[0], self.locate(held[0], force=True)
+
+    def _may_hold(self, frame: DecodedFrame) -> bool:
+        """Whether ``frame`` comes right after a detection whose lids are unsettled (a blink closing or
+        reopening: TRACK_MIN_OPENNESS, TRACK_LIDS_MOVING), so that :meth:`locate` would detect on it, and can
+        be interpolated between that detection and the next frame's instead. Not a detection the drift rule
+        scheduled, nor a weak match's alone: holding those too (a blur, a fast turn) held two frames more
+        of the 15 s bench take's 900."""
+        state = self.state
+        if state is None or not state.face_found or not state.detected or self.since != 0:
+            return False
+        if self.since + 1 >= self.interval:
+            return False
+        return self._lids_unsettled
+
+    def _between(
+        self, frame: DecodedFrame, before: FrameEyes, t_before: float, t_after: float, after: FrameEyes
+    ) -> FrameEyes:
+        """``frame``'s eyes, linear in time between the detections ``before`` and ``after`` on the frames
+        either side of it: centres, radii, lids, openness and blink scores, and the face score.
+
+        Where those two do not bracket it closely (no face in one, an eye that moved more than
+        INTERPOLATE_MAX_SHIFT_RADII iris radii between them), ``frame`` is detected after all, on its own:
+        the tracking state stays the later frame's.
+        """
+        close = (
+            before.face_found
+            and after.face_found
+            and before.eyes.keys() == after.eyes.keys()
+            and all(
+                math.hypot(a.x_px - b.x_px, a.y_px - b.y_px) <= INTERPOLATE_MAX_SHIFT_RADII * b.radius_px
+                and a.upper_lid.shape == b.upper_lid.shape
+                and a.lower_lid.shape == b.lower_lid.shape
+                for b, a in ((before.eyes[k], after.eyes[k]) for k in before.eyes)
+            )
+        )
+        if not close:
+            self.stats.detections += 1
+            self.stats.held_detected += 1
+            found = self.locator.detect(small_copy(frame), frame.orientation.display_size)
+            return self._refine(frame, found, remember=False)
+        self.stats.interpolated += 1
+        span = t_after - t_before
+        w = min(max((frame.time_s - t_before) / span, 0.0), 1.0) if span > 0 else 0.5
+        eyes = {name: _interpolated(b, after.eyes[name], w) for name, b in before.eyes.items()}
+        score = None
+        if before.face_score is not None and after.face_score is not None:
+            score = (1 - w) * before.face_score + w * after.face_score
+        return FrameEyes(True, score, False, eyes)
+
+    def locate(self, frame: DecodedFrame, *, force: bool = False) -> FrameEyes:
+        """Both eyes of the next frame of the take (frames must come in order); ``force``: detect on it."""
         self.stats.frames += 1
+        self._state_time_s = frame.time_s
+        after_held, self._after_held = self._after_held, False
         orient = frame.orientation
-        due = self.state is None or self.since + 1 >= self.interval
+        due = force or self.state is None or self.since + 1 >= self.interval
         if self.state is not None and not self.state.face_found and not due:
             self.since += 1
             return FrameEyes(False, None, False, {})
@@ -778,13 +894,18 @@ class EyeFinder:
             self.stats.redetect_weak += 1
         found = self._refine(frame, self.locator.detect(small_copy(frame), orient.display_size))
         self.stats.detections += 1
-        self._note_lids(found)
+        self._note_lids(found, frames_moved=2 if after_held else 1)
         self.since = 0
         tracking_held = predicted is not None and not weak
         if found.face_found and tracking_held:
             assert predicted is not None
             found = _keep_tracked_where_unrefined(predicted, found)
-            self._check_drift(predicted, found)
+            if not after_held:
+                # a match over two frames of a blink, from a template cut mid-blink, says nothing of how
+                # tracking holds between scheduled detections: halving the interval on it turned a 1 s
+                # simulated take's later detections 2 frames apart, where the lids rule (TRACK_LIDS_MOVING)
+                # then read MediaPipe's jitter in a motion blur as moving lids, detection after detection
+                self._check_drift(predicted, found)
         elif not found.face_found:
             self.interval = max(1, self.every_n // 6)  # look again soon, but not on every faceless frame
         self.state = found
@@ -847,33 +968,42 @@ class EyeFinder:
         hist = self.widths[eye.eye]
         return (float(np.median(hist)) if hist else fissure_width_px(eye)) or 1.0
 
-    def _note_lids(self, found: FrameEyes) -> None:
+    def _note_lids(self, found: FrameEyes, frames_moved: int = 1) -> None:
         """Whether the frames after this detection may be tracked: not while an eye is narrowed, nor while
         the lids moved since the last detection, if that was a frame or two ago (tracked frames carry
-        this detection's openness and lids)."""
+        this detection's openness and lids). ``frames_moved``: 2 across a held frame (locate_all)."""
         now = {name: eye.openness for name, eye in found.eyes.items()}
         last = self._last_detection
+        # across a held frame (locate_all) the lids moved for two frames: their speed is what counts, so the
+        # interpolated stretch of a blink ends where a detection on every frame would have (on the two
+        # frames' change, 4 of 26 valid eye-frames of test_ingest_sim's short takes were detected, not tracked)
         moving = (
             last is not None
             and self.stats.frames - last[0] <= 2
-            and any(abs(now[k] - last[1][k]) > TRACK_LIDS_MOVING for k in now.keys() & last[1].keys())
+            and any(
+                abs(now[k] - last[1][k]) > TRACK_LIDS_MOVING * frames_moved
+                for k in now.keys() & last[1].keys()
+            )
         )
         self._lids_unsettled = moving or any(v < TRACK_MIN_OPENNESS for v in now.values())
         self._last_detection = (self.stats.frames, now)
 
-    def _refine(self, frame: DecodedFrame, found: FrameEyes) -> FrameEyes:
+    def _refine(self, frame: DecodedFrame, found: FrameEyes, remember: bool = True) -> FrameEyes:
         """Limbus fit at full resolution where the iris is big enough; radius as a running median.
 
         The radius (the limbus, which lids and yaw do not shorten: the larger of the fitted horizontal and
         the locator's vertical semi-axis) is the median of this eye's last RADIUS_MEDIAN_OF detections,
-        so crop scale does not jitter from frame to frame.
+        so crop scale does not jitter from frame to frame. ``remember`` False: this detection joins no
+        running median (a held frame detected out of order, after the frame that follows it).
         """
         if not found.face_found:
             return found
+        if not remember and not any(self.radii.values()):
+            remember = True  # the take's first detection to succeed: there are no medians to keep apart
         eyes = {}
         if self._per_width is None:
             self._per_width = all(fissure_width_px(e) for e in found.eyes.values())
-        if self._per_width:
+        if self._per_width and remember:
             for name, eye in found.eyes.items():
                 w = fissure_width_px(eye)
                 if w:
@@ -892,7 +1022,8 @@ class EyeFinder:
             fit = fit_limbus(frame, eye, prior_radius_px=prior or None)
             if fit is not None:
                 self.stats.refined += 1
-                self._fitted_eyes.add(name)
+                if remember:
+                    self._fitted_eyes.add(name)
                 x, y, r_h = fit
                 r = max(r_h, eye.vertical_radius_px or 0.0)
                 eye = replace(eye, x_px=x, y_px=y, radius_px=r, refined=True, fitted=True)
@@ -903,7 +1034,7 @@ class EyeFinder:
             # fit fails): through a blink the running median fell from 1.01 to 0.79 of the truth, and the
             # openness it scales read a shut nearer eye 0.30-0.44 open on 4K yaw +30 takes (eye_closed
             # recall 0.942 -> 0.972 on validity_eval's 4K seeds 111-120, 0.968 -> 0.996 at 1080p)
-            if eye.openness >= TRACK_MIN_OPENNESS or not hist:
+            if remember and (eye.openness >= TRACK_MIN_OPENNESS or not hist):
                 hist.append(eye.radius_px / self._width(eye))
                 del hist[:-RADIUS_MEDIAN_OF]
             eyes[name] = eye

@@ -46,7 +46,8 @@ INGEST_VERSION = "9"  # 2: iris_fitted; 3: a narrowed eye re-detects (eyes.TRACK
 # blob is a piece of the spot only if it is nearly as bright as the spot (measure.SPOT_PIECE_PEAK); 8: a
 # lid-free limbus fit far to the side of the face model's centre is no answer (eyes.LIDFREE_MAX_SHIFT_X); 9:
 # a fit with the lids far above or below it is tried again without them (eyes.LIDS_DOUBT_SHIFT_Y). A take in
-# IngestOptions.segments > 1 segments adds "/sN" to the version (capture.decode.plan_segments)
+# IngestOptions.segments > 1 segments adds "/sN" to the version (capture.decode.plan_segments), one with
+# IngestOptions.interpolate_blinks "/blinks-interpolated" (eyes.EyeFinder.locate_all)
 FINGERPRINT_KEY = b"ciskit.source_fingerprint"
 
 
@@ -122,6 +123,10 @@ class IngestOptions:
     # the cores as a pool of takes does. Off by default: a study's pool of one decoder a take keeps the
     # cores as busy without the segments' uneven ends (docs/ingest.md, "Segments")
     segments: int = 1
+    # every other frame of a blink interpolated between the detections beside it rather than detected
+    # (capture.eyes.EyeFinder.locate_all): 5-10 % faster on H.264; the simulated sets' labels moved both
+    # ways, eye_closed recall a little down, so off by default (docs/ingest.md, "Blinks")
+    interpolate_blinks: bool = False
 
     def __post_init__(self) -> None:
         bad = [
@@ -142,6 +147,7 @@ class IngestOptions:
         digest = _model_digest(str(model))
         mode = "strict" if self.strict else "lenient"
         cut = f"/s{self.segments}" if self.segments > 1 else ""
+        cut += "/blinks-interpolated" if self.interpolate_blinks else ""
         return (
             f"ingest{INGEST_VERSION}/crop{self.crop_px}q{self.jpeg_quality}/n{self.every_n}{cut}/{mode}/"
             f"model-{digest}"
@@ -479,6 +485,7 @@ def ingest_take(job: TakeJob) -> TakeOutcome:
             model_path=o.model_path,
             decode_threads=threads,
             segments=segments,
+            interpolate_blinks=o.interpolate_blinks,
         )
         if rows.frames < st.probe.frame_count:
             raise DecodeError(

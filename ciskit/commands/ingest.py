@@ -42,6 +42,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         "own: faster for a few takes on many cores (default 1: one decoder a take, best for a study's pool). "
         "Part of the ingest version: a change re-ingests",
     )
+    p.add_argument(
+        "--interpolate-blinks",
+        action="store_true",
+        help="interpolate every other frame of a blink between the face detections beside it instead of "
+        "detecting on it: 5-10 %% faster on H.264; on simulated takes the labels move both ways "
+        "(docs/ingest.md, Blinks). Part of the ingest version",
+    )
     strict = p.add_mutually_exclusive_group()
     strict.add_argument(
         "--strict",
@@ -105,6 +112,7 @@ def _ingest(args: argparse.Namespace) -> int:
         strict=args.strict,
         model_path=str(args.model) if args.model else None,
         segments=args.segments,
+        interpolate_blinks=args.interpolate_blinks,
     )
     if args.model is not None and not args.model.is_file():
         raise FileNotFoundError(f"--model {args.model}: no such file")

@@ -136,6 +136,80 @@ def test_a_narrowed_eye_is_detected_again_not_tracked(moving_video: Path, locato
     assert finder.stats.tracked > 0.6 * finder.stats.frames
 
 
+class _NoFaceOnCall:
+    """The real locator, which finds no face on its ``call``-th detection (counting from 1)."""
+
+    def __init__(self, locator: FaceLocator, call: int):
+        self.locator, self.call, self.calls = locator, call, 0
+
+    def detect(self, rgb: np.ndarray, full_size: tuple[int, int] | None = None):
+        self.calls += 1
+        return eyes_module.NO_FACE if self.calls == self.call else self.locator.detect(rgb, full_size)
+
+
+def test_a_blink_is_detected_on_every_other_frame_and_interpolated_between(
+    moving_video: Path, locator: FaceLocator
+) -> None:
+    # while the lids move (here: the first three detections see both eyes narrowed), every other frame is
+    # held and then interpolated between the detections on the frames either side of it
+    finder = EyeFinder(_NarrowedFirst(locator, calls=3), every_n=30)  # type: ignore[arg-type]
+    out = list(finder.locate_all(iter_frames(moving_video), interpolate=True))
+    assert [f.index for f, _ in out] == list(range(24))  # every frame once, in order
+    found = [e for _, e in out]
+    detected = [f.detected for f in found]
+    # detections on 0, 2, 4 (narrowed), 6 (open: the lids moved since 4) and 8 (settled), then tracking
+    assert detected[:10] == [True, False, True, False, True, False, True, False, True, False]
+    assert finder.stats.interpolated == 4 and finder.stats.held_detected == 0
+    assert finder.stats.frames == 24
+    for k in (1, 3, 5, 7):
+        for name in ("left", "right"):
+            a, e, b = (found[i].eyes[name] for i in (k - 1, k, k + 1))
+            assert e.x_px == pytest.approx((a.x_px + b.x_px) / 2, abs=1e-9)
+            assert e.y_px == pytest.approx((a.y_px + b.y_px) / 2, abs=1e-9)
+            assert e.openness == pytest.approx((a.openness + b.openness) / 2, abs=1e-9)
+            np.testing.assert_allclose(e.upper_lid, (a.upper_lid + b.upper_lid) / 2, atol=1e-9)
+            np.testing.assert_allclose(e.lower_lid, (a.lower_lid + b.lower_lid) / 2, atol=1e-9)
+    # frame 5 lies between a narrowed detection and an open one: its openness between the two
+    assert found[4].eyes["left"].openness < found[5].eyes["left"].openness < found[6].eyes["left"].openness
+    # the interpolated centres follow the known motion as well as the detections either side of them do
+    # (% of inter-ocular distance from frame 0's, against the motion's)
+    xy = np.array(
+        [
+            [f.eyes[e].x_px for e in ("left", "right")] + [f.eyes[e].y_px for e in ("left", "right")]
+            for f in found
+        ]
+    )
+    shift = np.array([shift_of(i) for i in range(len(found))])
+    truth = np.column_stack([shift[:, 0], shift[:, 0], shift[:, 1], shift[:, 1]])
+    iod = np.mean(np.abs(xy[:, 0] - xy[:, 1]))
+    err = np.abs((xy - xy[0]) - (truth - truth[0])) / iod * 100
+    for k in (1, 3, 5, 7):
+        assert (err[k] <= np.maximum(err[k - 1], err[k + 1]) + 0.1).all()
+    # without interpolation the same finder detects on each of those frames
+    plain = EyeFinder(_NarrowedFirst(locator, calls=3), every_n=30)  # type: ignore[arg-type]
+    flags = [e.detected for _, e in plain.locate_all(iter_frames(moving_video))]
+    assert flags[:6] == [True] * 5 + [False] and plain.stats.interpolated == 0
+
+
+def test_a_held_frame_is_detected_when_the_next_detection_finds_no_face(
+    moving_video: Path, locator: FaceLocator
+) -> None:
+    # frame 1 is held after the narrowed detection of frame 0; frame 2's detection finds no face, so there is
+    # nothing to interpolate towards: frame 1 gets a detection of its own, and the finder goes on from frame 2
+    wrapped = _NoFaceOnCall(_NarrowedFirst(locator, calls=1), call=2)  # type: ignore[arg-type]
+    finder = EyeFinder(wrapped, every_n=30)  # type: ignore[arg-type]
+    found = [e for _, e in finder.locate_all(iter_frames(moving_video), interpolate=True)]
+    assert found[1].detected and found[1].face_found and set(found[1].eyes) == {"left", "right"}
+    assert not found[2].face_found
+    assert finder.stats.held_detected == 1 and finder.stats.interpolated == 0
+    # a take that ends on a held frame: it is detected, not dropped
+    frames = list(iter_frames(moving_video))[:2]
+    finder = EyeFinder(_NarrowedFirst(locator, calls=1), every_n=30)  # type: ignore[arg-type]
+    out = list(finder.locate_all(iter(frames), interpolate=True))
+    assert [f.index for f, _ in out] == [0, 1] and all(e.detected for _, e in out)
+    assert finder.stats.frames == 2 and finder.stats.detections == 2
+
+
 def test_rotated_video_gives_display_coordinates(
     tmp_path: Path, shared_data: Path, locator: FaceLocator
 ) -> None:

@@ -155,6 +155,23 @@ def test_takes_are_cut_the_same_way_whatever_the_pool(tmp_path: Path, shared_dat
     assert not seg[seg["frame_index"] == 32]["tracked"].any()
 
 
+def test_interpolate_blinks_is_part_of_the_ingest_version(tmp_path: Path, shared_data: Path) -> None:
+    """``ciskit ingest --interpolate-blinks`` reaches the eye finder through IngestOptions: its own ingest
+    version (so turning it on re-ingests), and on a take without a blink the same rows as without it (the
+    interpolation itself: test_eyes.py and test_ingest_sim.py)."""
+    from ciskit.cli import main
+
+    sess, proto = _face_session(tmp_path, shared_data, takes=1, frames=30)
+    common = ["--protocol", str(proto), "--workers", "0"]
+    for name, extra in {"plain": [], "interp": ["--interpolate-blinks"]}.items():
+        assert main(["ingest", str(sess), "--out", str(tmp_path / name)] + extra + common) == 0
+    (plain,), (interp,) = (
+        set(read_takes(tmp_path / n)["ingest_version"].to_pylist()) for n in ("plain", "interp")
+    )
+    assert "/blinks-interpolated/" in interp and "blinks" not in plain
+    assert read_crops(tmp_path / "interp").equals(read_crops(tmp_path / "plain"))
+
+
 def test_kill_9_then_rerun_gives_the_same_rows(tmp_path: Path, session: tuple[Path, Path]) -> None:
     sess, proto = session
     _ingest([sess], tmp_path / "reference")

@@ -15,7 +15,8 @@ import pyarrow.parquet as pq
 import pytest
 import yaml
 
-from capture import ingest_take, plan_ingest, read_crops, read_takes, rotation_angle_deg
+from capture import IngestOptions, ingest_take, plan_ingest, read_crops, read_takes, rotation_angle_deg
+from capture.crops import crop_video
 from capture.simulate import view_angle_deg
 from ciskit.cli import main
 from protocols import load_protocol
@@ -84,7 +85,7 @@ def sim(tmp_path_factory: pytest.TempPathFactory) -> dict:
         merged = ours.merge(gt, on=["frame_index", "eye"], suffixes=("", "_truth"))
         merged["view_deg"] = view_angle_deg(take)
         frames.append(merged)
-    return {"truth": truth, "frames": pd.concat(frames, ignore_index=True), "work": work}
+    return {"truth": truth, "frames": pd.concat(frames, ignore_index=True), "work": work, "session": session}
 
 
 def _valid(df: pd.DataFrame) -> pd.DataFrame:
@@ -177,3 +178,40 @@ def test_blinks_and_blur_show_in_the_measurements(sim: dict) -> None:
         assert blurred.motion_blur.median() > still.motion_blur.median()
     assert len(blinks) + len(blurred) > 0, "the fixture should contain blinks or blur"
     assert still.spot_present.mean() > 0.9
+
+
+def test_interpolated_blink_frames_lie_between_the_detections_beside_them(sim: dict) -> None:
+    """``ciskit ingest --interpolate-blinks``: the same frames, fewer face detections, and each frame held in a
+    blink lies between the two detected frames beside it (openness, centre); the ingest version says so."""
+    videos = sorted((sim["session"] / "videos").glob("*.mp4"))
+    runs = {
+        on: [crop_video(v, "take", "session", interpolate_blinks=on) for v in videos] for on in (False, True)
+    }
+    assert sum(r.finder_stats.interpolated for r in runs[True]) > 0  # the takes blink 3 times a second
+    assert sum(r.finder_stats.interpolated for r in runs[False]) == 0
+    assert sum(r.finder_stats.detections for r in runs[True]) < sum(
+        r.finder_stats.detections for r in runs[False]
+    )
+    halfway = 0
+    for plain, fast in zip(runs[False], runs[True], strict=True):
+        a, b = plain.table.to_pandas(), fast.table.to_pandas()
+        assert b[["frame_index", "eye"]].equals(a[["frame_index", "eye"]])  # every frame, both eyes, in order
+        assert b.eye_in_frame.sum() == a.eye_in_frame.sum() == 2 * plain.frames  # a crop for every eye
+        for _, eye in b.groupby("eye"):
+            e = eye.set_index("frame_index")
+            for f in e.index[1:-1]:
+                if not e.tracked[f] or e.tracked[f - 1] or e.tracked[f + 1]:
+                    continue  # not a frame between two detections
+                # a tracked frame carries the detection before it's openness; an interpolated one lies
+                # halfway (30 fps), and so do its centre and the face score
+                lo, hi = sorted((e.openness[f - 1], e.openness[f + 1]))
+                assert lo - 1e-6 <= e.openness[f] <= hi + 1e-6, f
+                if hi - lo > 0.01 and abs(e.openness[f] - (lo + hi) / 2) < 1e-6:
+                    halfway += 1
+                    for col in ("iris_x_px", "iris_y_px", "face_score"):
+                        assert e[col][f] == pytest.approx((e[col][f - 1] + e[col][f + 1]) / 2, abs=1e-3), (
+                            f,
+                            col,
+                        )
+    assert halfway > 0  # frames held while the lids moved: halfway between the detections at 30 fps
+    assert IngestOptions(interpolate_blinks=True).version() != IngestOptions().version()
