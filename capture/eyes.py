@@ -64,6 +64,11 @@ TRACK_LIDS_MOVING = 0.04
 # a blink moves the lids, not the eye (on the 15 s 4K bench take 35 of 41 held frames were interpolated; the
 # other 6 were detected after all). That takes 20-27 of its 120 detections off (docs/ingest.md, "Blinks").
 INTERPOLATE_MAX_SHIFT_RADII = 0.5
+# ... and where the two detections lie at most this far apart in time: at 60 fps (the protocol's) they are
+# 33 ms apart; at 30 fps (67 ms) a blink's lids close in about two frames, and an interpolated frame read
+# 0.30-0.43 open where the truth was shut (0.00-0.15) and the detection had read 0.14-0.26: the 4 eye_closed
+# misses the option added on validity_eval's 4K set (30 fps), all on such frames.
+INTERPOLATE_MAX_SPAN_S = 0.035
 
 # MediaPipe's 478-point topology: (iris centre, iris ring, upper lid, lower lid) per eye. The subject's
 # right eye is on the image's left in an unmirrored picture: 468-472 / 33-133; the left is 473-477 / 362-263.
@@ -798,7 +803,9 @@ class EyeFinder:
 
         With ``interpolate``, in a stretch of re-detections (a blink: each of its frames is a detection, see
         :meth:`locate`) every other frame is held until the next one is detected, then interpolated between
-        the detections either side of it (:meth:`_between`). One decoded frame more is held in memory.
+        the detections either side of it (:meth:`_between`), where those lie at most INTERPOLATE_MAX_SPAN_S
+        apart (a take of about 57 fps or more; slower ones are located as without). One decoded frame more
+        is held in memory.
         """
         held: tuple[DecodedFrame, FrameEyes, float] | None = None  # (frame, the detection before, its time)
         for frame in frames:
@@ -830,6 +837,8 @@ class EyeFinder:
             return False
         if self.since + 1 >= self.interval:
             return False
+        if frame.time_s - self._state_time_s > INTERPOLATE_MAX_SPAN_S / 2:  # under ~57 fps: detect
+            return False
         return self._lids_unsettled
 
     def _between(
@@ -839,11 +848,13 @@ class EyeFinder:
         either side of it: centres, radii, lids, openness and blink scores, and the face score.
 
         Where those two do not bracket it closely (no face in one, an eye that moved more than
-        INTERPOLATE_MAX_SHIFT_RADII iris radii between them), ``frame`` is detected after all, on its own:
-        the tracking state stays the later frame's.
+        INTERPOLATE_MAX_SHIFT_RADII iris radii between them, more than INTERPOLATE_MAX_SPAN_S between
+        them: a variable-rate take's gap), ``frame`` is detected after all, on its own: the tracking state
+        stays the later frame's.
         """
         close = (
-            before.face_found
+            t_after - t_before <= INTERPOLATE_MAX_SPAN_S
+            and before.face_found
             and after.face_found
             and before.eyes.keys() == after.eyes.keys()
             and all(

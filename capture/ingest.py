@@ -124,8 +124,8 @@ class IngestOptions:
     # cores as busy without the segments' uneven ends (docs/ingest.md, "Segments")
     segments: int = 1
     # every other frame of a blink interpolated between the detections beside it rather than detected
-    # (capture.eyes.EyeFinder.locate_all): 5-10 % faster on H.264; the simulated sets' labels moved both
-    # ways, eye_closed recall a little down, so off by default (docs/ingest.md, "Blinks")
+    # (capture.eyes.EyeFinder.locate_all; at ~57 fps and more): 5-10 % faster on H.264; on simulated 60 fps
+    # takes the labels moved both ways, so off by default (docs/ingest.md, "Blinks")
     interpolate_blinks: bool = False
 
     def __post_init__(self) -> None:

@@ -46,7 +46,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--interpolate-blinks",
         action="store_true",
         help="interpolate every other frame of a blink between the face detections beside it instead of "
-        "detecting on it: 5-10 %% faster on H.264; on simulated takes the labels move both ways "
+        "detecting on it (takes of ~57 fps and more): 5-10 %% faster on H.264; on simulated takes the "
+        "labels move both ways "
         "(docs/ingest.md, Blinks). Part of the ingest version",
     )
     strict = p.add_mutually_exclusive_group()

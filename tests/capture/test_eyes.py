@@ -80,6 +80,17 @@ def moving_video(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return encode_video(tmp_path_factory.mktemp("eyes") / "moving.mp4", moving_frames(base, 24), fps=30)
 
 
+@pytest.fixture(scope="module")
+def moving_video_60fps(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """``moving_video``'s frames at 60 fps (the protocol's rate, at which blink frames may be interpolated)."""
+    from tests.conftest import SHARED_DATA
+
+    if not SHARED_DATA.is_dir():
+        pytest.skip("real test data missing")
+    base, _ = face_scene(SHARED_DATA, 1280, 720)
+    return encode_video(tmp_path_factory.mktemp("eyes60") / "moving.mp4", moving_frames(base, 24), fps=60)
+
+
 def _run(path: Path, locator: FaceLocator, every_n: int) -> tuple[np.ndarray, np.ndarray, EyeFinder]:
     finder = EyeFinder(locator, every_n=every_n)
     xy, detected = [], []
@@ -148,12 +159,12 @@ class _NoFaceOnCall:
 
 
 def test_a_blink_is_detected_on_every_other_frame_and_interpolated_between(
-    moving_video: Path, locator: FaceLocator
+    moving_video: Path, moving_video_60fps: Path, locator: FaceLocator
 ) -> None:
     # while the lids move (here: the first three detections see both eyes narrowed), every other frame is
     # held and then interpolated between the detections on the frames either side of it
     finder = EyeFinder(_NarrowedFirst(locator, calls=3), every_n=30)  # type: ignore[arg-type]
-    out = list(finder.locate_all(iter_frames(moving_video), interpolate=True))
+    out = list(finder.locate_all(iter_frames(moving_video_60fps), interpolate=True))
     assert [f.index for f, _ in out] == list(range(24))  # every frame once, in order
     found = [e for _, e in out]
     detected = [f.detected for f in found]
@@ -185,25 +196,27 @@ def test_a_blink_is_detected_on_every_other_frame_and_interpolated_between(
     err = np.abs((xy - xy[0]) - (truth - truth[0])) / iod * 100
     for k in (1, 3, 5, 7):
         assert (err[k] <= np.maximum(err[k - 1], err[k + 1]) + 0.1).all()
-    # without interpolation the same finder detects on each of those frames
-    plain = EyeFinder(_NarrowedFirst(locator, calls=3), every_n=30)  # type: ignore[arg-type]
-    flags = [e.detected for _, e in plain.locate_all(iter_frames(moving_video))]
-    assert flags[:6] == [True] * 5 + [False] and plain.stats.interpolated == 0
+    # without interpolation the same finder detects on each of those frames, and so it does at 30 fps, where
+    # the two detections beside a held frame would lie 67 ms apart (INTERPOLATE_MAX_SPAN_S)
+    for video, on in ((moving_video_60fps, False), (moving_video, True)):
+        plain = EyeFinder(_NarrowedFirst(locator, calls=3), every_n=30)  # type: ignore[arg-type]
+        flags = [e.detected for _, e in plain.locate_all(iter_frames(video), interpolate=on)]
+        assert flags[:6] == [True] * 5 + [False] and plain.stats.interpolated == 0
 
 
 def test_a_held_frame_is_detected_when_the_next_detection_finds_no_face(
-    moving_video: Path, locator: FaceLocator
+    moving_video_60fps: Path, locator: FaceLocator
 ) -> None:
     # frame 1 is held after the narrowed detection of frame 0; frame 2's detection finds no face, so there is
     # nothing to interpolate towards: frame 1 gets a detection of its own, and the finder goes on from frame 2
     wrapped = _NoFaceOnCall(_NarrowedFirst(locator, calls=1), call=2)  # type: ignore[arg-type]
     finder = EyeFinder(wrapped, every_n=30)  # type: ignore[arg-type]
-    found = [e for _, e in finder.locate_all(iter_frames(moving_video), interpolate=True)]
+    found = [e for _, e in finder.locate_all(iter_frames(moving_video_60fps), interpolate=True)]
     assert found[1].detected and found[1].face_found and set(found[1].eyes) == {"left", "right"}
     assert not found[2].face_found
     assert finder.stats.held_detected == 1 and finder.stats.interpolated == 0
     # a take that ends on a held frame: it is detected, not dropped
-    frames = list(iter_frames(moving_video))[:2]
+    frames = list(iter_frames(moving_video_60fps))[:2]
     finder = EyeFinder(_NarrowedFirst(locator, calls=1), every_n=30)  # type: ignore[arg-type]
     out = list(finder.locate_all(iter(frames), interpolate=True))
     assert [f.index for f, _ in out] == [0, 1] and all(e.detected for _, e in out)

@@ -8,6 +8,7 @@ that matches it.
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -25,7 +26,7 @@ from tests.capture.ingest_media import small_protocol_yaml
 W, H = 1920, 1080
 
 
-def _middle_column_protocol(folder):
+def _middle_column_protocol(folder, fps: float = 30):
     """The demo protocol cut to its middle column, with a take spec matching the simulated videos.
 
     The simulated phone is held on the line from the eyes to the highlight, so from a side column the
@@ -33,7 +34,7 @@ def _middle_column_protocol(folder):
     frontal face seen from 45 degrees is no head turned by 45 for MediaPipe. The middle column keeps the views
     frontal, which is what these accuracy figures are about (the yaw +30 pose take is still in).
     """
-    raw = yaml.safe_load(small_protocol_yaml(width=W, height=H, min_duration_s=0.4))
+    raw = yaml.safe_load(small_protocol_yaml(width=W, height=H, fps=fps, min_duration_s=0.4))
     raw["grid"]["cols"] = 1
     raw["runs"]["pose_region"] = [2, 1]
     path = folder / "demo-middle-column.yaml"
@@ -180,10 +181,39 @@ def test_blinks_and_blur_show_in_the_measurements(sim: dict) -> None:
     assert still.spot_present.mean() > 0.9
 
 
-def test_interpolated_blink_frames_lie_between_the_detections_beside_them(sim: dict) -> None:
-    """``ciskit ingest --interpolate-blinks``: the same frames, fewer face detections, and each frame held in a
-    blink lies between the two detected frames beside it (openness, centre); the ingest version says so."""
-    videos = sorted((sim["session"] / "videos").glob("*.mp4"))
+@pytest.fixture(scope="module")
+def blinking_takes_60fps(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
+    """Two simulated 0.6 s takes at 60 fps (the protocol's rate) that blink 3 times a second."""
+    out = tmp_path_factory.mktemp("sim60")
+    proto_path = _middle_column_protocol(out, fps=60)
+    args = [
+        "simulate",
+        str(proto_path),
+        "--subjects",
+        "1",
+        "--seed",
+        "5",
+        "--width",
+        str(W),
+        "--height",
+        str(H),
+    ]
+    args += ["--duration-s", "0.6", "--max-takes", "2", "--blink-rate", "3", "--out", str(out / "sessions")]
+    assert main(args) == 0
+    return sorted((out / "sessions").glob("*/videos/*.mp4"))
+
+
+def test_interpolated_blink_frames_lie_between_the_detections_beside_them(
+    sim: dict, blinking_takes_60fps: list[Path]
+) -> None:
+    """``ciskit ingest --interpolate-blinks``: at 60 fps the same frames, fewer face detections, and each frame
+    held in a blink lies between the two detected frames beside it (openness, centre, face score); at 30 fps
+    (the two detections 67 ms apart, where a blink's lids close in two frames) nothing is held; the ingest
+    version says so."""
+    videos = blinking_takes_60fps
+    slow = sorted((sim["session"] / "videos").glob("*.mp4"))
+    held = [crop_video(v, "take", "session", interpolate_blinks=True).finder_stats for v in slow]
+    assert sum(st.interpolated + st.held_detected for st in held) == 0
     runs = {
         on: [crop_video(v, "take", "session", interpolate_blinks=on) for v in videos] for on in (False, True)
     }
@@ -203,7 +233,7 @@ def test_interpolated_blink_frames_lie_between_the_detections_beside_them(sim: d
                 if not e.tracked[f] or e.tracked[f - 1] or e.tracked[f + 1]:
                     continue  # not a frame between two detections
                 # a tracked frame carries the detection before it's openness; an interpolated one lies
-                # halfway (30 fps), and so do its centre and the face score
+                # halfway (a constant rate), and so do its centre and the face score
                 lo, hi = sorted((e.openness[f - 1], e.openness[f + 1]))
                 assert lo - 1e-6 <= e.openness[f] <= hi + 1e-6, f
                 if hi - lo > 0.01 and abs(e.openness[f] - (lo + hi) / 2) < 1e-6:
@@ -213,5 +243,5 @@ def test_interpolated_blink_frames_lie_between_the_detections_beside_them(sim: d
                             f,
                             col,
                         )
-    assert halfway > 0  # frames held while the lids moved: halfway between the detections at 30 fps
+    assert halfway > 0  # frames held while the lids moved: halfway between the detections (constant rate)
     assert IngestOptions(interpolate_blinks=True).version() != IngestOptions().version()
