@@ -61,8 +61,8 @@ TRACK_MIN_OPENNESS = 0.4
 TRACK_LIDS_MOVING = 0.04
 # In such a stretch of re-detections every other frame is interpolated between the detections on the frames
 # either side of it (EyeFinder.locate_all), where each eye moved at most this many iris radii between the two:
-# a blink moves the lids, not the eye (on the 15 s 4K bench take 35 of 41 held frames were interpolated; the
-# other 6 were detected after all). That takes 20-27 of its 120 detections off (docs/ingest.md, "Blinks").
+# a blink moves the lids, not the eye (on the 15 s 4K bench take 33 of 37 held frames were interpolated; the
+# other 4 were detected after all), and its detections fell from 120 to 88 (docs/ingest.md, "Blinks").
 INTERPOLATE_MAX_SHIFT_RADII = 0.5
 # ... and where the two detections lie at most this far apart in time: at 60 fps (the protocol's) they are
 # 33 ms apart; at 30 fps (67 ms) a blink's lids close in about two frames, and an interpolated frame read
