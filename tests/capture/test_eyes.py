@@ -70,25 +70,25 @@ def test_missing_model_is_a_named_error(tmp_path: Path) -> None:
         FaceLocator(tmp_path / "bad.task")
 
 
-@pytest.fixture(scope="module")
-def moving_video(tmp_path_factory: pytest.TempPathFactory) -> Path:
+def _moving_face_video(tmp_path_factory: pytest.TempPathFactory, fps: float) -> Path:
+    """A real face at 720p moving by the known ``shift_of``, 24 frames at ``fps``."""
     from tests.conftest import SHARED_DATA
 
     if not SHARED_DATA.is_dir():
         pytest.skip("real test data missing")
     base, _ = face_scene(SHARED_DATA, 1280, 720)
-    return encode_video(tmp_path_factory.mktemp("eyes") / "moving.mp4", moving_frames(base, 24), fps=30)
+    return encode_video(tmp_path_factory.mktemp("eyes") / "moving.mp4", moving_frames(base, 24), fps=fps)
+
+
+@pytest.fixture(scope="module")
+def moving_video(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return _moving_face_video(tmp_path_factory, fps=30)
 
 
 @pytest.fixture(scope="module")
 def moving_video_60fps(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """``moving_video``'s frames at 60 fps (the protocol's rate, at which blink frames may be interpolated)."""
-    from tests.conftest import SHARED_DATA
-
-    if not SHARED_DATA.is_dir():
-        pytest.skip("real test data missing")
-    base, _ = face_scene(SHARED_DATA, 1280, 720)
-    return encode_video(tmp_path_factory.mktemp("eyes60") / "moving.mp4", moving_frames(base, 24), fps=60)
+    """The same at 60 fps (the protocol's rate, at which blink frames may be interpolated)."""
+    return _moving_face_video(tmp_path_factory, fps=60)
 
 
 def _run(path: Path, locator: FaceLocator, every_n: int) -> tuple[np.ndarray, np.ndarray, EyeFinder]:

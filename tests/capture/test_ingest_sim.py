@@ -42,10 +42,10 @@ def _middle_column_protocol(folder, fps: float = 30):
     return path
 
 
-@pytest.fixture(scope="module")
-def sim(tmp_path_factory: pytest.TempPathFactory) -> dict:
-    out = tmp_path_factory.mktemp("sim")
-    proto_path = _middle_column_protocol(out)
+def _simulate(out: Path, fps: float, *events: str) -> Path:
+    """``ciskit simulate`` of the middle-column protocol at ``fps`` into ``out``/sessions (seed 5, one
+    subject); ``events``: more arguments (duration, takes, event rates). Returns the protocol file."""
+    proto_path = _middle_column_protocol(out, fps=fps)
     args = [
         "simulate",
         str(proto_path),
@@ -58,19 +58,15 @@ def sim(tmp_path_factory: pytest.TempPathFactory) -> dict:
         "--height",
         str(H),
     ]
-    args += [
-        "--duration-s",
-        "0.5",
-        "--max-takes",
-        "3",
-        "--blink-rate",
-        "3",
-        "--blur-rate",
-        "3",
-        "--out",
-        str(out / "sessions"),
-    ]
-    assert main(args) == 0
+    assert main([*args, *events, "--out", str(out / "sessions")]) == 0
+    return proto_path
+
+
+@pytest.fixture(scope="module")
+def sim(tmp_path_factory: pytest.TempPathFactory) -> dict:
+    out = tmp_path_factory.mktemp("sim")
+    events = ["--duration-s", "0.5", "--max-takes", "3", "--blink-rate", "3", "--blur-rate", "3"]
+    proto_path = _simulate(out, 30, *events)
     out = out / "sessions"
     session = next(p for p in out.iterdir() if (p / "session.yaml").is_file())
     work = out.parent / "work"
@@ -185,21 +181,7 @@ def test_blinks_and_blur_show_in_the_measurements(sim: dict) -> None:
 def blinking_takes_60fps(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
     """Two simulated 0.6 s takes at 60 fps (the protocol's rate) that blink 3 times a second."""
     out = tmp_path_factory.mktemp("sim60")
-    proto_path = _middle_column_protocol(out, fps=60)
-    args = [
-        "simulate",
-        str(proto_path),
-        "--subjects",
-        "1",
-        "--seed",
-        "5",
-        "--width",
-        str(W),
-        "--height",
-        str(H),
-    ]
-    args += ["--duration-s", "0.6", "--max-takes", "2", "--blink-rate", "3", "--out", str(out / "sessions")]
-    assert main(args) == 0
+    _simulate(out, 60, "--duration-s", "0.6", "--max-takes", "2", "--blink-rate", "3")
     return sorted((out / "sessions").glob("*/videos/*.mp4"))
 
 
