@@ -262,8 +262,9 @@ def crop_video(
     With two or more ``segments`` (:func:`capture.decode.plan_segments`), each is decoded and located on
     a thread of its own, with its own decoder, eye locator and tracker, started afresh at its keyframe as
     at a take's start; the rows come back in frame order. The frames before the first cut are located
-    exactly as without segments. ``interpolate_blinks``: see :meth:`capture.eyes.EyeFinder.locate_all`. Sets OpenCV to one thread for this process: its small per-crop
-    operations only lose time to thread hand-offs while the decoders keep the cores busy.
+    exactly as without segments. ``interpolate_blinks``: see :meth:`capture.eyes.EyeFinder.locate_all`.
+    Sets OpenCV to one thread for this process: its small per-crop operations only lose time to thread
+    hand-offs while the decoders keep the cores busy.
     """
     cv2.setNumThreads(1)
     parts = list(segments) if len(segments) > 1 else [None]

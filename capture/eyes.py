@@ -985,9 +985,8 @@ class EyeFinder:
         this detection's openness and lids). ``frames_moved``: 2 across a held frame (locate_all)."""
         now = {name: eye.openness for name, eye in found.eyes.items()}
         last = self._last_detection
-        # across a held frame (locate_all) the lids moved for two frames: their speed is what counts, so the
-        # interpolated stretch of a blink ends where a detection on every frame would have (on the two
-        # frames' change, 4 of 26 valid eye-frames of test_ingest_sim's short takes were detected, not tracked)
+        # across a held frame (locate_all) the lids moved for two frames: TRACK_LIDS_MOVING was measured as a
+        # change from one frame to the next, so it is their speed that counts
         moving = (
             last is not None
             and self.stats.frames - last[0] <= 2

@@ -188,10 +188,10 @@ def blinking_takes_60fps(tmp_path_factory: pytest.TempPathFactory) -> list[Path]
 def test_interpolated_blink_frames_lie_between_the_detections_beside_them(
     sim: dict, blinking_takes_60fps: list[Path]
 ) -> None:
-    """``ciskit ingest --interpolate-blinks``: at 60 fps the same frames, fewer face detections, and each frame
-    held in a blink lies between the two detected frames beside it (openness, centre, face score); at 30 fps
-    (the two detections 67 ms apart, where a blink's lids close in two frames) nothing is held; the ingest
-    version says so."""
+    """``ciskit ingest --interpolate-blinks``: at 60 fps the same frames, fewer face detections, and each
+    frame held in a blink lies between the two detected frames beside it (openness, centre, face score);
+    at 30 fps (the two detections 67 ms apart, where a blink's lids close in two frames) nothing is held;
+    the ingest version says so."""
     videos = blinking_takes_60fps
     slow = sorted((sim["session"] / "videos").glob("*.mp4"))
     held = [crop_video(v, "take", "session", interpolate_blinks=True).finder_stats for v in slow]
