@@ -794,7 +794,6 @@ class EyeFinder:
         self.widths: dict[str, list[float]] = {e: [] for e in EYES}
         self._per_width: bool | None = None
         self._state_time_s = 0.0  # the time of the frame ``state`` belongs to
-        self._after_held = False  # the frame being located follows a held one (locate_all, _note_lids)
 
     def locate_all(
         self, frames: Iterable[DecodedFrame], interpolate: bool = False
@@ -815,16 +814,16 @@ class EyeFinder:
                 self.stats.frames += 1
                 self.since += 1
                 continue
-            self._after_held = held is not None
-            found = self.locate(frame, force=held is not None)
+            # the frame after a held one is detected as the held one would have been: the lids are unsettled
+            found = self.locate(frame, after_held=held is not None)
             if held is not None:
                 yield held[0], self._between(held[0], held[1], held[2], frame.time_s, found)
                 held = None
             yield frame, found
-        if held is not None:  # the take's last frame: nothing after it to interpolate to, so detected
-            self.stats.frames -= 1
+        if held is not None:  # the take's last frame: nothing after it to interpolate to, so it is located
+            self.stats.frames -= 1  # as without holding (its lids unsettled, a detection)
             self.since -= 1
-            yield held[0], self.locate(held[0], force=True)
+            yield held[0], self.locate(held[0])
 
     def _may_hold(self, frame: DecodedFrame) -> bool:
         """Whether ``frame`` comes right after a detection whose lids are unsettled (a blink closing or
@@ -835,7 +834,7 @@ class EyeFinder:
         state = self.state
         if state is None or not state.face_found or not state.detected or self.since != 0:
             return False
-        if self.since + 1 >= self.interval:
+        if self.interval <= 1:  # the drift rule detects on every frame
             return False
         if frame.time_s - self._state_time_s > INTERPOLATE_MAX_SPAN_S / 2:  # under ~57 fps: detect
             return False
@@ -865,10 +864,8 @@ class EyeFinder:
             )
         )
         if not close:
-            self.stats.detections += 1
             self.stats.held_detected += 1
-            found = self.locator.detect(small_copy(frame), frame.orientation.display_size)
-            return self._refine(frame, found, remember=False)
+            return self._detect(frame, remember=False)
         self.stats.interpolated += 1
         span = t_after - t_before
         w = min(max((frame.time_s - t_before) / span, 0.0), 1.0) if span > 0 else 0.5
@@ -878,13 +875,19 @@ class EyeFinder:
             score = (1 - w) * before.face_score + w * after.face_score
         return FrameEyes(True, score, False, eyes)
 
-    def locate(self, frame: DecodedFrame, *, force: bool = False) -> FrameEyes:
-        """Both eyes of the next frame of the take (frames must come in order); ``force``: detect on it."""
+    def _detect(self, frame: DecodedFrame, remember: bool = True) -> FrameEyes:
+        """A full detection on ``frame``, refined (:meth:`_refine`) and counted."""
+        self.stats.detections += 1
+        found = self.locator.detect(small_copy(frame), frame.orientation.display_size)
+        return self._refine(frame, found, remember)
+
+    def locate(self, frame: DecodedFrame, *, after_held: bool = False) -> FrameEyes:
+        """Both eyes of the next frame of the take (frames must come in order); ``after_held``: the frame
+        before it was held back (:meth:`locate_all`), so the lids moved for two frames since the last
+        detection and tracking spans them."""
         self.stats.frames += 1
         self._state_time_s = frame.time_s
-        after_held, self._after_held = self._after_held, False
-        orient = frame.orientation
-        due = force or self.state is None or self.since + 1 >= self.interval
+        due = self.state is None or self.since + 1 >= self.interval
         if self.state is not None and not self.state.face_found and not due:
             self.since += 1
             return FrameEyes(False, None, False, {})
@@ -903,8 +906,7 @@ class EyeFinder:
             return predicted
         if (weak or self._lids_unsettled) and not due and self.state is not None and self.state.face_found:
             self.stats.redetect_weak += 1
-        found = self._refine(frame, self.locator.detect(small_copy(frame), orient.display_size))
-        self.stats.detections += 1
+        found = self._detect(frame)
         self._note_lids(found, frames_moved=2 if after_held else 1)
         self.since = 0
         tracking_held = predicted is not None and not weak
