@@ -9,7 +9,7 @@ Public face (imported lazily, so ``import capture`` stays cheap for the CLI):
 * ingest: :func:`plan_ingest`, :func:`ingest_take`, :func:`write_session_errors`, :func:`record_crash`,
   :class:`IngestOptions`, :class:`IngestPlan`, :class:`TakeJob`, :class:`TakeOutcome`;
 * work-dir readers: :func:`read_takes`, :func:`read_errors`, :func:`crop_shards`, :func:`read_crops`;
-* building blocks: :func:`probe_video`, :func:`iter_frames`, :class:`FaceLocator`, :class:`EyeFinder`,
+* building blocks: :func:`probe_video`, :func:`iter_frames`, :func:`display_orientation`, :class:`FaceLocator`, :class:`EyeFinder`,
   :func:`cut_crop`, :func:`decode_crop`, :func:`measure_crop`, :func:`estimate_phone_pose`,
   :func:`calibrate_charuco`, :func:`read_camera_yaml`, :func:`write_camera_yaml`.
 
@@ -46,6 +46,7 @@ if TYPE_CHECKING:  # real imports for type checkers; at run time names load on f
     from capture.decode import (
         DecodedFrame,
         Orientation,
+        display_orientation,
         iter_frames,
     )
     from capture.eyes import (
@@ -162,7 +163,7 @@ _EXPORTS = {
     ],
     "capture.workdir": ["crop_shards", "read_crops", "read_errors", "read_takes"],
     "capture.probe": ["VideoProbe", "check_probe", "probe_video", "sha256_file"],
-    "capture.decode": ["DecodedFrame", "Orientation", "iter_frames"],
+    "capture.decode": ["DecodedFrame", "Orientation", "display_orientation", "iter_frames"],
     "capture.eyes": ["EyeFinder", "EyeState", "FaceLocator", "FrameEyes", "default_model_path"],
     "capture.crops": ["EyeCrop", "crop_px_per_mm", "crop_video", "cut_crop", "decode_crop", "encode_crop"],
     "capture.measure": ["CropMeasures", "measure_crop"],
@@ -226,6 +227,7 @@ __all__ = [
     "cut_crop",
     "decode_crop",
     "default_model_path",
+    "display_orientation",
     "encode_crop",
     "estimate_phone_pose",
     "ingest_pool",

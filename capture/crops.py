@@ -150,7 +150,7 @@ def _native_patch(frame: DecodedFrame, sx: float, sy: float, half: float) -> np.
     x0, y0 = int(round(sx)) - h, int(round(sy)) - h
     if h < 4 or x0 < 0 or y0 < 0 or x0 + 2 * h + 1 > y.shape[1] or y0 + 2 * h + 1 > y.shape[0]:
         return None
-    box = frame.orientation.rotate(y[y0 : y0 + 2 * h + 1, x0 : x0 + 2 * h + 1])
+    box = frame.orientation.to_display_image(y[y0 : y0 + 2 * h + 1, x0 : x0 + 2 * h + 1])
     if box.shape[0] > NATIVE_MAX_PX:
         box = cv2.resize(
             np.ascontiguousarray(box), (NATIVE_MAX_PX, NATIVE_MAX_PX), interpolation=cv2.INTER_AREA
@@ -256,13 +256,15 @@ def crop_video(
     prefetch: int = DECODE_PREFETCH,
     segments: Sequence[Segment] = (),
     interpolate_blinks: bool = False,
+    mirror: bool = False,
 ) -> CropRows:
     """Decode ``video`` once: find both eyes per frame, cut, encode and measure their crops.
 
     With two or more ``segments`` (:func:`capture.decode.plan_segments`), each is decoded and located on
     a thread of its own, with its own decoder, eye locator and tracker, started afresh at its keyframe as
     at a take's start; the rows come back in frame order. The frames before the first cut are located
-    exactly as without segments. ``interpolate_blinks``: see :meth:`capture.eyes.EyeFinder.locate_all`.
+    exactly as without segments. ``interpolate_blinks``: see :meth:`capture.eyes.EyeFinder.locate_all`;
+    ``mirror``: the pixels are mirrored without the display matrix saying so (:func:`capture.decode.iter_frames`).
     Sets OpenCV to one thread for this process: its small per-crop operations only lose time to thread
     hand-offs while the decoders keep the cores busy.
     """
@@ -271,7 +273,7 @@ def crop_video(
 
     def run(slot: int, segment: Segment | None) -> _SegmentRows:
         finder = EyeFinder(shared_locator(model_path, slot), every_n=every_n)
-        frames = iter_frames(video, threads=decode_threads, prefetch=prefetch, segment=segment)
+        frames = iter_frames(video, threads=decode_threads, prefetch=prefetch, segment=segment, mirror=mirror)
         done = _crop_frames(frames, finder, crop_px, jpeg_quality, interpolate_blinks)
         if segment is not None and segment.stop_pts is not None and done.frames != segment.frames:
             raise DecodeError(

@@ -14,19 +14,23 @@ from __future__ import annotations
 
 import logging
 import queue
+import struct
 import threading
 from collections.abc import Generator, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import cast
 
 import av
 import numpy as np
+from av.sidedata.sidedata import Type as _SideDataType
 from av.video.reformatter import ColorRange, Colorspace, VideoReformatter
 
 from capture.records import DecodeError
 
 log = logging.getLogger(__name__)
+
+_DISPLAYMATRIX = _SideDataType.DISPLAYMATRIX
 
 # Planar YUV layouts cut directly from the planes; anything else is converted to yuv420p per frame (slow,
 # logged once).
@@ -82,16 +86,19 @@ def plan_segments(
 
 @dataclass(frozen=True)
 class Orientation:
-    """Stored <-> display pixel coordinates for a rotation that is a multiple of 90 degrees.
+    """Stored <-> display pixel coordinates for a rotation that is a multiple of 90 degrees, then a mirror.
 
-    ``rotation_deg`` is counter-clockwise as PyAV's ``frame.rotation``; the display image is
-    ``np.rot90(stored, k=rotation_deg // 90)`` (this matches ffmpeg's autorotate). Pixel centres are at
-    integer coordinates.
+    ``rotation_deg`` is counter-clockwise as PyAV's ``frame.rotation``; ``mirrored``: the display matrix
+    also flips the picture left to right, after the rotation. The display image is
+    ``np.rot90(stored, k=rotation_deg // 90)``, then ``np.fliplr`` if mirrored: what ffmpeg's autorotate
+    and players show (checked against ffmpeg 5.1 on all eight orientations). Pixel centres are at integer
+    coordinates.
     """
 
     rotation_deg: int
     stored_width: int
     stored_height: int
+    mirrored: bool = False
 
     @property
     def k(self) -> int:
@@ -106,22 +113,25 @@ class Orientation:
 
     def to_display(self, x: float, y: float) -> tuple[float, float]:
         k = self.k
-        if k == 0:  # the common case first: a few calls per frame
+        if k == 0 and not self.mirrored:  # the common case first: a few calls per frame
             return x, y
         w, h = self.stored_width - 1, self.stored_height - 1
-        return [(x, y), (y, w - x), (w - x, h - y), (h - y, x)][k]
+        xd, yd = [(x, y), (y, w - x), (w - x, h - y), (h - y, x)][k]
+        return (self.display_size[0] - 1 - xd, yd) if self.mirrored else (xd, yd)
 
     def to_stored(self, x: float, y: float) -> tuple[float, float]:
         k = self.k
-        if k == 0:
+        if k == 0 and not self.mirrored:
             return x, y
+        if self.mirrored:
+            x = self.display_size[0] - 1 - x
         w, h = self.stored_width - 1, self.stored_height - 1
         return [(x, y), (w - y, x), (w - x, h - y), (y, h - x)][k]
 
     def stored_from_display_matrix(self) -> np.ndarray:
         """2x3 affine A with stored = A @ (x_d, y_d, 1)."""
         w, h = self.stored_width - 1, self.stored_height - 1
-        return np.array(
+        a = np.array(
             [
                 [[1, 0, 0], [0, 1, 0]],
                 [[0, -1, w], [1, 0, 0]],
@@ -130,10 +140,52 @@ class Orientation:
             ][self.k],
             dtype=np.float64,
         )
+        if self.mirrored:  # x_d comes from the unmirrored display's W - 1 - x_d
+            a[:, 2] += a[:, 0] * (self.display_size[0] - 1)
+            a[:, 0] = -a[:, 0]
+        return a
 
-    def rotate(self, stored: np.ndarray) -> np.ndarray:
-        """A stored-orientation image (or crop) in display orientation."""
-        return np.rot90(stored, k=self.k) if self.k else stored
+    def to_display_image(self, stored: np.ndarray) -> np.ndarray:
+        """A stored-orientation image (or crop) in display orientation (a view; no pixels copied)."""
+        img = np.rot90(stored, k=self.k) if self.k else stored
+        return img[:, ::-1] if self.mirrored else img
+
+
+# The 2x2 part of FFmpeg's display matrix (16.16 fixed point, row-major a b / c d) of each orientation, as
+# signs: PyAV's set_display_rotation(degrees, hflip=...) writes these and its frame.rotation reads the
+# angle back, but ignores the flip (a mirror alone reads as -180 degrees: upside down).
+_DISPLAY_MATRIX_SIGNS = {
+    (1, 0, 0, 1): (0, False),
+    (0, -1, 1, 0): (90, False),
+    (-1, 0, 0, -1): (180, False),
+    (0, 1, -1, 0): (-90, False),
+    (-1, 0, 0, 1): (0, True),
+    (0, -1, -1, 0): (90, True),
+    (1, 0, 0, -1): (180, True),
+    (0, 1, 1, 0): (-90, True),
+}
+
+
+def display_orientation(frame: av.VideoFrame, path: Path | str = "") -> Orientation:
+    """The rotation and mirror of ``frame``'s display matrix (none: stored is display).
+
+    Raises DecodeError for a matrix that is not a quarter turn with or without a mirror (crops and eye
+    positions are mapped by whole pixels; such a file is not what a phone writes)."""
+    matrix = frame.side_data.get(_DISPLAYMATRIX) if frame.side_data else None
+    if matrix is None:
+        return Orientation(0, frame.width, frame.height)
+    a, b, _, c, d, _, _, _, _ = struct.unpack("=9i", bytes(memoryview(matrix)))
+    key = tuple(int(np.sign(v)) for v in (a, b, c, d))
+    found = _DISPLAY_MATRIX_SIGNS.get(key)  # type: ignore[arg-type]
+    if found is None or abs(abs(a) + abs(b) - abs(c) - abs(d)) > 1 << 8:
+        raise DecodeError(
+            f"{path}: the display matrix {[a, b, c, d]} is not a quarter turn with or without a mirror "
+            f"(it rotates by {frame.rotation} degrees)",
+            reason="unsupported_orientation",
+            path=str(path),
+        )
+    rotation, mirrored = found
+    return Orientation(rotation, frame.width, frame.height, mirrored)
 
 
 _SWS_COLORSPACE = {1: "ITU709", 4: "FCC", 5: "ITU601", 6: "ITU601", 7: "SMPTE240M", 9: "BT2020", 10: "BT2020"}
@@ -238,6 +290,7 @@ def iter_frames(
     thread_type: str = "AUTO",
     prefetch: int = 0,
     segment: Segment | None = None,
+    mirror: bool = False,
 ) -> Generator[DecodedFrame, None, None]:
     """Decode ``path`` frame by frame; raise :class:`DecodeError` (reason ``decode_error``) when it breaks.
 
@@ -247,8 +300,11 @@ def iter_frames(
     frame (a face detection) otherwise leaves them idle. Frames then stay valid while referenced (each
     holds its own reference to the decoder's buffer); memory grows by ``prefetch`` frames.
     ``segment`` decodes that segment alone (seeking to its keyframe), its frames indexed as in the whole.
+    ``mirror``: the pixels are a mirror image the display matrix does not mention (a phone set to save
+    selfies as previewed, ``session.yaml``'s ``phone.selfies_mirrored``): display orientation flips them
+    back, on top of whatever the matrix says.
     """
-    frames = _decode_frames(Path(path), threads, thread_type, segment)
+    frames = _decode_frames(Path(path), threads, thread_type, segment, mirror)
     if prefetch > 0:
         frames = _prefetched(frames, prefetch)
     return frames
@@ -308,7 +364,7 @@ def _prefetched(frames: Iterator[DecodedFrame], depth: int) -> Generator[Decoded
 
 
 def _decode_frames(
-    path: Path, threads: int, thread_type: str, segment: Segment | None = None
+    path: Path, threads: int, thread_type: str, segment: Segment | None = None, mirror: bool = False
 ) -> Generator[DecodedFrame, None, None]:
     try:
         container = av.open(str(path))
@@ -338,6 +394,9 @@ def _decode_frames(
                         continue
                     if segment.stop_pts is not None and frame.pts >= segment.stop_pts:
                         break
+                orientation = display_orientation(frame, path)  # before a reformat drops side data
+                if mirror:
+                    orientation = replace(orientation, mirrored=not orientation.mirrored)
                 name = frame.format.name
                 if name not in _PLANAR:
                     if not warned:
@@ -365,7 +424,7 @@ def _decode_frames(
                     planes=planes,
                     chroma_shift=_PLANAR[name],
                     bit_depth=10 if ten else 8,
-                    orientation=Orientation(int(frame.rotation or 0), frame.width, frame.height),
+                    orientation=orientation,
                     frame=frame,
                 )
                 index += 1

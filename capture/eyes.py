@@ -280,7 +280,7 @@ def small_copy(frame: DecodedFrame, side_px: int = DETECT_SIDE_PX) -> np.ndarray
         planes = [np.right_shift(p, frame.bit_depth - 8).astype(np.uint8) for p in planes]
     i420 = np.concatenate([p.reshape(-1) for p in planes]).reshape(h * 3 // 2, w)
     rgb = cv2.cvtColor(i420, cv2.COLOR_YUV2RGB_I420)
-    return np.ascontiguousarray(frame.orientation.rotate(rgb))
+    return np.ascontiguousarray(frame.orientation.to_display_image(rgb))
 
 
 # A lid-free limbus fit (fit_limbus) further sideways than this from the locator's centre, in the locator's
@@ -324,7 +324,7 @@ def display_patch(frame: DecodedFrame, x: float, y: float, half: int) -> tuple[n
     sx0, sx1 = sorted(int(round(c[0])) for c in corners)
     sy0, sy1 = sorted(int(round(c[1])) for c in corners)
     box = frame.luma[sy0 : sy1 + 1, sx0 : sx1 + 1]
-    return orient.rotate(box).astype(np.float32) / frame.max_value, x0, y0
+    return orient.to_display_image(box).astype(np.float32) / frame.max_value, x0, y0
 
 
 def fit_limbus(

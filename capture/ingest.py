@@ -37,7 +37,7 @@ from protocols import PlannedTake, Protocol, atomic_path, load_protocol
 
 log = logging.getLogger(__name__)
 
-INGEST_VERSION = "9"  # 2: iris_fitted; 3: a narrowed eye re-detects (eyes.TRACK_MIN_OPENNESS);
+INGEST_VERSION = "10"  # 2: iris_fitted; 3: a narrowed eye re-detects (eyes.TRACK_MIN_OPENNESS);
 # 4: so do lids still moving (eyes.TRACK_LIDS_MOVING); 5: an unfitted eye is fitted on tracked frames
 # (eyes.EyeFinder._refit_unfitted), a limbus circle is no smaller than eyes.LIMBUS_MIN_VERTICAL, and a
 # narrowed eye's radius stays out of the running median; 6: a failed limbus fit of an open eye is tried
@@ -45,7 +45,11 @@ INGEST_VERSION = "9"  # 2: iris_fitted; 3: a narrowed eye re-detects (eyes.TRACK
 # and each eye's radius scales with its fissure width (eyes.fit_limbus, eyes.EyeFinder._refine); 7: a bright
 # blob is a piece of the spot only if it is nearly as bright as the spot (measure.SPOT_PIECE_PEAK); 8: a
 # lid-free limbus fit far to the side of the face model's centre is no answer (eyes.LIDFREE_MAX_SHIFT_X); 9:
-# a fit with the lids far above or below it is tried again without them (eyes.LIDS_DOUBT_SHIFT_Y). A take in
+# a fit with the lids far above or below it is tried again without them (eyes.LIDS_DOUBT_SHIFT_Y); 10: a display
+# matrix that mirrors the picture is honoured (capture.decode.display_orientation: such a take was decoded
+# upside down or mirrored, every other take's crop rows are those of 9) and the takes table records it
+# (``mirrored``); a session whose session.yaml says ``phone: {selfies_mirrored: true}`` adds "/unmirrored"
+# (its pixels are flipped back on decode). A take in
 # IngestOptions.segments > 1 segments adds "/sN" to the version (capture.decode.plan_segments), one with
 # IngestOptions.interpolate_blinks "/blinks-interpolated" (eyes.EyeFinder.locate_all)
 FINGERPRINT_KEY = b"ciskit.source_fingerprint"
@@ -185,6 +189,7 @@ class TakeJob:
     options: IngestOptions
     ingest_version: str
     intrinsics_problem: str = ""
+    selfies_mirrored: bool = False  # session.yaml's phone.selfies_mirrored: decode flips the pixels back
 
     @property
     def take_id(self) -> str:
@@ -329,8 +334,11 @@ def plan_ingest(
                     str(root), sid, "calibration", exc.reason, str(exc), False, str(root / info.calibration)
                 )
             )
+        # a session that declares its selfies mirrored is decoded flipped back: another output, another
+        # version, so correcting the declaration re-ingests its takes
+        session_version = version + ("/unmirrored" if info.selfies_mirrored else "")
         for t in takes:
-            if _finished(work_dir, sid, t.take_id, t.video, t.apriltag_photo, version):
+            if _finished(work_dir, sid, t.take_id, t.video, t.apriltag_photo, session_version):
                 skipped.append((sid, t.take_id))
                 continue
             jobs.append(
@@ -348,8 +356,9 @@ def plan_ingest(
                     apriltag_rel=str(t.apriltag_photo.relative_to(root)),
                     intrinsics=intr,
                     options=opts,
-                    ingest_version=version,
+                    ingest_version=session_version,
                     intrinsics_problem=intr_problem,
+                    selfies_mirrored=info.selfies_mirrored,
                 )
             )
     return IngestPlan(tuple(jobs), tuple(skipped), tuple(problems), tuple(sessions), str(work_dir))
@@ -486,6 +495,7 @@ def ingest_take(job: TakeJob) -> TakeOutcome:
             decode_threads=threads,
             segments=segments,
             interpolate_blinks=o.interpolate_blinks,
+            mirror=job.selfies_mirrored,
         )
         if rows.frames < st.probe.frame_count:
             raise DecodeError(
@@ -599,6 +609,8 @@ def take_row(job: TakeJob, st: _TakeState, status: str, error: str | None) -> di
         "variable_frame_rate": p.variable_frame_rate if p else None,
         "duration_s": p.duration_s if p else None,
         "rotation_deg": p.rotation_deg if p else None,
+        # what ingest undid: the display matrix's mirror, or the session's declared one (both: none)
+        "mirrored": p.mirrored != job.selfies_mirrored if p else None,
         "frame_count": p.frame_count if p else None,
         "phone_pose_ok": bool(pose is not None and pose.ok),
         "phone_pose_reason": None if pose is None or pose.ok else pose.reason,

@@ -2,7 +2,7 @@
 
 The frame rate comes from the packets' own timestamps (phones record variable frame rate; the container's
 ``average_rate`` is only an average and ``guessed_rate`` may say 60 on a VFR clip). Sizes are reported in
-display orientation, after the rotation in the stream's display matrix.
+display orientation, after the rotation (and any mirror) in the stream's display matrix.
 """
 
 from __future__ import annotations
@@ -15,7 +15,8 @@ from pathlib import Path
 import av
 import numpy as np
 
-from capture.records import ProbeError
+from capture.decode import display_orientation
+from capture.records import DecodeError, ProbeError
 from protocols import TakeSpec
 
 log = logging.getLogger(__name__)
@@ -39,6 +40,7 @@ class VideoProbe:
     stored_width: int
     stored_height: int
     rotation_deg: int  # counter-clockwise, as PyAV's frame.rotation: display = np.rot90(stored, k=rot // 90)
+    mirrored: bool  # the display matrix also flips left to right, after the rotation (capture.decode)
     fps: float  # mean rate from the timestamps
     variable_frame_rate: bool
     min_interval_s: float
@@ -117,7 +119,11 @@ def probe_video(path: Path | str) -> VideoProbe:
         first = _first_frame(container, stream, path)
         codec = stream.codec_context.name
         profile = str(stream.profile or "")
-    rotation = int(first.rotation or 0)
+    try:
+        orientation = display_orientation(first, path)
+    except DecodeError as exc:
+        raise ProbeError(str(exc), reason=exc.reason, path=str(path)) from exc
+    rotation = orientation.rotation_deg
     ordered = np.sort(np.asarray(pts, dtype=np.int64))
     keyframes = tuple((int(np.searchsorted(ordered, k)), int(k)) for k in sorted(set(key_pts)))
     times = ordered.astype(np.float64) * tb
@@ -146,6 +152,7 @@ def probe_video(path: Path | str) -> VideoProbe:
         stored_width=sw,
         stored_height=sh,
         rotation_deg=rotation,
+        mirrored=orientation.mirrored,
         fps=fps,
         variable_frame_rate=vfr,
         min_interval_s=lo,

@@ -13,7 +13,7 @@ import pyarrow as pa
 if TYPE_CHECKING:
     from protocols import PlannedTake, Protocol
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: TAKE_SCHEMA's mirrored
 
 EYES = ("left", "right")  # the subject's own left and right eye
 
@@ -45,7 +45,10 @@ TAKE_SCHEMA = pa.schema(
         pa.field("fps", pa.float32()),  # mean rate from timestamps
         pa.field("variable_frame_rate", pa.bool_()),
         pa.field("duration_s", pa.float32()),
-        pa.field("rotation_deg", pa.int16()),
+        pa.field("rotation_deg", pa.int16()),  # counter-clockwise, stored -> display
+        # display orientation flips the stored pixels left to right, after the rotation: the display matrix
+        # says so, or session.yaml's phone.selfies_mirrored (not both)
+        pa.field("mirrored", pa.bool_()),
         pa.field("frame_count", pa.int32()),
         # phone pose in the field's world frame (protocols.schema conventions); null when unknown
         pa.field("phone_pose_ok", pa.bool_(), nullable=False),

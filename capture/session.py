@@ -61,6 +61,9 @@ class SessionInfo:
     calibration: str  # path, relative to the session folder, of camera.yaml or of the ChArUco photo folder
     consent: Consent
     captured_on: str = ""
+    # the phone saved its selfie videos as a mirror image (iPhone: Settings > Camera > Mirror Front Camera;
+    # "save selfies as previewed" on some Android phones), which no display matrix records
+    selfies_mirrored: bool = False
 
 
 @dataclass(frozen=True)
@@ -151,6 +154,9 @@ def read_session_info(root: Path) -> SessionInfo:
     phone = raw.get("phone", {}) or {}
     if not isinstance(phone, dict):
         raise _fail(path, f"field 'phone': expected a mapping, found {phone!r}")
+    mirrored = phone.get("selfies_mirrored", False)
+    if not isinstance(mirrored, bool):
+        raise _fail(path, f"field 'phone.selfies_mirrored': expected true or false, found {mirrored!r}")
     calibration = need("calibration", str)
     _check_relative(path, calibration, "calibration")
     return SessionInfo(
@@ -164,6 +170,7 @@ def read_session_info(root: Path) -> SessionInfo:
         calibration=calibration,
         consent=consent,
         captured_on=str(raw.get("captured_on", "")),
+        selfies_mirrored=mirrored,
     )
 
 
@@ -279,7 +286,7 @@ def write_session_info(root: Path, info: SessionInfo) -> None:
         "height_m": round(info.height_m, 4),
         "field": info.field,
         "protocol": {"name": info.protocol_name, "version": info.protocol_version},
-        "phone": {"model": info.phone_model},
+        "phone": {"model": info.phone_model} | ({"selfies_mirrored": True} if info.selfies_mirrored else {}),
         "calibration": info.calibration,
         "consent": {
             "recorded": info.consent.recorded,

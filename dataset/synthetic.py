@@ -171,6 +171,7 @@ def _take_row(
     if not failed:
         row.update(codec="h264", bit_depth=8, width=640, height=360, fps=proto.take.fps)
         row.update(variable_frame_rate=False, duration_s=proto.take.min_duration_s, rotation_deg=0)
+        row.update(mirrored=False)
         row.update(frame_count=int(proto.take.fps * proto.take.min_duration_s))
     return row
 

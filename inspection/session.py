@@ -164,8 +164,9 @@ def record_session(
         log_subjects(rec, standings)
         log_phone_poses(rec, poses)
         info = {t.take_id: t for t in takes}
+        mirror = bool(session and session.info.selfies_mirrored)
         for tid in selected:
-            frames[tid], crops[tid] = _log_take(rec, info[tid], sid, work_dir, opts, notes)
+            frames[tid], crops[tid] = _log_take(rec, info[tid], sid, work_dir, opts, notes, mirror)
         rec.log(
             "session",
             rr.TextDocument(
@@ -177,6 +178,12 @@ def record_session(
     return RecordSummary(Path(out), "session", tuple(selected), frames, crops, tuple(notes))
 
 
+def _unmirrored(take: _TakeInfo) -> bool:
+    """Whether ingest flipped this take's pixels back for a session that declared its selfies mirrored."""
+    version = str((take.row or {}).get("ingest_version") or "")
+    return "unmirrored" in version.split("/")
+
+
 def _log_take(
     rec: rr.RecordingStream,
     take: _TakeInfo,
@@ -184,6 +191,7 @@ def _log_take(
     work_dir: Path | None,
     opts: RecordingOptions,
     notes: list[str],
+    mirror: bool,
 ) -> tuple[int, int]:
     crops = labels = None
     if work_dir is not None:
@@ -197,7 +205,9 @@ def _log_take(
     if opts.log_frames and take.video is not None:
         if take.video.is_file():
             try:
-                n_frames = log_frames(rec, take.take_id, take.video, opts, crops)
+                n_frames = log_frames(
+                    rec, take.take_id, take.video, opts, crops, mirror=mirror or _unmirrored(take)
+                )
             except InspectionError as exc:
                 # One broken video costs its frames, not the rest of the recording.
                 log.warning("%s", exc)

@@ -19,7 +19,7 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -28,7 +28,8 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import rerun as rr
 
-from capture.records import CROP_IRIS_RADII
+from capture import display_orientation
+from capture.records import CROP_IRIS_RADII, CaptureError
 from inspection.recording import InspectionError, RecordingOptions
 
 log = logging.getLogger(__name__)
@@ -73,11 +74,13 @@ class EncodedFrame:
     scale: float
 
 
-def encoded_frames(video: Path, options: RecordingOptions) -> Iterator[EncodedFrame]:
+def encoded_frames(video: Path, options: RecordingOptions, mirror: bool = False) -> Iterator[EncodedFrame]:
     """Decode ``video`` with PyAV and yield every ``frame_step``-th frame as a resized JPEG.
 
     Frames are resized by swscale before they become arrays, so memory holds one small frame at a time;
-    rotation metadata is applied to the small frame (coordinates are in display orientation).
+    the display matrix's rotation and mirror are applied to the small frame (coordinates are in display
+    orientation, capture.display_orientation); ``mirror``: the session declares its selfies mirrored
+    (``phone.selfies_mirrored``), so the frames are flipped back as ingest flips them.
     """
     import av
     import simplejpeg
@@ -97,15 +100,17 @@ def encoded_frames(video: Path, options: RecordingOptions) -> Iterator[EncodedFr
                     break
                 if index % options.frame_step:
                     continue
-                rotation = int(getattr(frame, "rotation", 0) or 0) % 360
-                quarter = rotation in (90, 270)
+                orientation = display_orientation(frame, video)
+                if mirror:
+                    orientation = replace(orientation, mirrored=not orientation.mirrored)
+                quarter = orientation.k % 2 == 1
                 disp_w, disp_h = (frame.height, frame.width) if quarter else (frame.width, frame.height)
                 out_w = min(options.frame_width_px, disp_w) // 2 * 2
                 out_h = max(2, int(round(disp_h * out_w / disp_w)) // 2 * 2)
                 small_w, small_h = (out_h, out_w) if quarter else (out_w, out_h)
                 rgb: np.ndarray = frame.reformat(width=small_w, height=small_h, format="rgb24").to_ndarray()
-                if rotation:
-                    rgb = np.ascontiguousarray(np.rot90(rgb, k=rotation // 90))
+                if orientation.k or orientation.mirrored:
+                    rgb = np.ascontiguousarray(orientation.to_display_image(rgb))
                 jpeg = simplejpeg.encode_jpeg(rgb, quality=options.jpeg_quality, colorspace="RGB")
                 time_s = (
                     float(frame.time) if frame.time is not None else index / float(stream.guessed_rate or 30)
@@ -113,6 +118,8 @@ def encoded_frames(video: Path, options: RecordingOptions) -> Iterator[EncodedFr
                 yield EncodedFrame(index, time_s, jpeg, out_w, out_h, out_w / disp_w)
         except av.error.FFmpegError as exc:
             raise InspectionError(f"{video}: decoding failed: {exc}") from exc
+        except CaptureError as exc:
+            raise InspectionError(str(exc)) from exc
 
 
 def circle(cx: float, cy: float, r: float) -> np.ndarray:
@@ -145,8 +152,10 @@ def log_frames(
     crops: pa.Table | None = None,
     *,
     root: str = TAKES,
+    mirror: bool = False,
 ) -> int:
-    """Log the selfie frames of one take (and the irises over them); returns how many frames were logged."""
+    """Log the selfie frames of one take (and the irises over them); returns how many frames were logged.
+    ``mirror``: see :func:`encoded_frames`."""
     base = take_root(take_id, root)
     irises: dict[int, list[tuple[str, float, float, float]]] = {}
     if crops is not None and crops.num_rows:
@@ -189,7 +198,7 @@ def log_frames(
             )
         pending.clear()
 
-    frames: Iterator[EncodedFrame] = encoded_frames(video, options)
+    frames: Iterator[EncodedFrame] = encoded_frames(video, options, mirror)
     bar: Any = None
     if options.progress:
         from tqdm import tqdm

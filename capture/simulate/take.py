@@ -580,6 +580,7 @@ def _truth_record(
             "display_height": spec.display_size[1],
             "fps": spec.fps,
             "rotation_deg": spec.rotation_deg,
+            "mirrored": spec.mirrored,
             "vfr": spec.vfr,
             "frame_count": len(times),
             "duration_s": float(times[-1] + 1.0 / spec.fps),

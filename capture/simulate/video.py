@@ -36,7 +36,8 @@ class VideoSpec:
 
     ``width`` x ``height`` is the size of the STORED frames (the sensor's landscape size on a phone);
     ``rotation_deg`` is the counter-clockwise display rotation PyAV reports back as ``frame.rotation``, so
-    a clip stored 1920x1080 with rotation 90 displays as 1080x1920.
+    a clip stored 1920x1080 with rotation 90 displays as 1080x1920; ``mirrored`` adds a left-right flip to
+    the display matrix, after the rotation (the stored pixels are the display's mirror image).
     """
 
     codec: str = "h264"
@@ -45,6 +46,7 @@ class VideoSpec:
     fps: float = 30.0
     duration_s: float = 2.0
     rotation_deg: int = 0
+    mirrored: bool = False
     vfr: bool = False
     vfr_jitter: float = 0.3  # +- fraction of a frame interval; < 0.5 keeps timestamps increasing
     crf: int = 23
@@ -245,8 +247,8 @@ class VideoWriter:
         stream.height = spec.height
         stream.time_base = TIME_BASE
         stream.codec_context.time_base = TIME_BASE
-        if spec.rotation_deg:
-            stream.set_display_rotation(spec.rotation_deg)
+        if spec.rotation_deg or spec.mirrored:
+            stream.set_display_rotation(spec.rotation_deg, hflip=spec.mirrored)
         return stream
 
     def write(self, rgb_display: np.ndarray, time_s: float) -> None:
@@ -267,12 +269,13 @@ class VideoWriter:
                 f"expected {want_w}x{want_h} at {self.spec.bit_depth} bit"
             )
         buf = frame.buf
-        if self.spec.rotation_deg:
-            # display = rot90(stored, rotation // 90) (what ffmpeg's autorotate does), so invert it here.
+        if self.spec.rotation_deg or self.spec.mirrored:
+            # display = rot90(stored, rotation // 90), then mirrored (what ffmpeg's autorotate does), so
+            # invert it here.
             k = -(self.spec.rotation_deg // 90)
             stored = PlanarFrame(self.spec.width, self.spec.height, frame.bit_depth)
             for dst, src in zip(stored.planes, frame.planes):
-                dst[...] = np.rot90(src, k=k)
+                dst[...] = np.rot90(src[:, ::-1] if self.spec.mirrored else src, k=k)
             buf = stored.buf
         fmt = "yuv420p10le" if self.spec.bit_depth > 8 else "yuv420p"
         av_frame = av.VideoFrame.from_ndarray(buf, format=fmt)

@@ -55,6 +55,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         default=0,
         help="display rotation metadata (portrait: 90)",
     )
+    p.add_argument(
+        "--mirrored",
+        action="store_true",
+        help="a display matrix that also flips the picture left to right (the stored pixels are mirrored)",
+    )
     p.add_argument("--vfr", action="store_true", help="variable frame rate (jittered timestamps)")
     p.add_argument("--crf", type=int, default=None, help="encoder quality (default 23)")
     p.add_argument("--seed", type=int, default=0, help="random seed: same seed, same files")
@@ -115,6 +120,7 @@ def _study(args: argparse.Namespace) -> int:
         fps=args.fps,
         duration_s=args.duration_s,
         rotation_deg=args.rotation,
+        mirrored=args.mirrored or None,
         vfr=args.vfr,
         crf=args.crf,
     )

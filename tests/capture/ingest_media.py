@@ -27,6 +27,7 @@ def encode_video(
     fps: float = 30,
     codec: str = "h264",
     rotation_deg: int = 0,
+    mirrored: bool = False,
     times_s: list[float] | None = None,
     faststart: bool = False,
     gop: int | None = None,
@@ -34,7 +35,7 @@ def encode_video(
     """Encode RGB uint8 frames; ``codec`` h264 (yuv420p) or hevc10 (Main10, HLG-tagged like an iPhone).
 
     ``times_s`` gives explicit presentation times (variable frame rate); ``rotation_deg`` writes a display
-    matrix as phones do for portrait takes; ``faststart`` puts the index before the media; ``gop`` puts
+    matrix as phones do for portrait takes, ``mirrored`` one that also flips the picture left to right; ``faststart`` puts the index before the media; ``gop`` puts
     a keyframe every that many frames, with B-frames in between (HEVC: open GOPs, whose leading B-frames
     come after their keyframe in the stream and before it on screen), as phone encoders do.
     """
@@ -70,8 +71,8 @@ def encode_video(
     if times_s is not None:
         stream.codec_context.time_base = Fraction(1, 600)
         stream.time_base = Fraction(1, 600)
-    if rotation_deg:
-        stream.set_display_rotation(rotation_deg)
+    if rotation_deg or mirrored:
+        stream.set_display_rotation(rotation_deg, hflip=mirrored)
     first = True
     for i, rgb in enumerate(frames):
         if first:

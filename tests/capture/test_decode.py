@@ -11,7 +11,7 @@ import pytest
 
 from capture.decode import Orientation, Segment, iter_frames, plan_segments, yuv420_to_rgb
 from capture.probe import probe_video
-from capture.records import DecodeError
+from capture.records import DecodeError, ProbeError
 from tests.capture.ingest_media import encode_video
 
 
@@ -22,12 +22,15 @@ def _frames(n: int, w: int = 320, h: int = 180):
         yield np.roll(base, 3 * i, axis=0)
 
 
+@pytest.mark.parametrize("mirrored", [False, True])
 @pytest.mark.parametrize("k", [0, 1, 2, 3])
-def test_orientation_maps_points_like_rot90(k: int) -> None:
+def test_orientation_maps_points_like_rot90_then_fliplr(k: int, mirrored: bool) -> None:
     rng = np.random.default_rng(k)
     stored = rng.integers(0, 1000, (7, 11))
-    o = Orientation(90 * k if k < 3 else -90, stored_width=11, stored_height=7)
-    disp = o.rotate(stored)
+    o = Orientation(90 * k if k < 3 else -90, stored_width=11, stored_height=7, mirrored=mirrored)
+    disp = o.to_display_image(stored)
+    want = np.rot90(stored, k)
+    assert np.array_equal(disp, want[:, ::-1] if mirrored else want)
     assert disp.shape[::-1] == o.display_size
     A = o.stored_from_display_matrix()
     for yd in range(disp.shape[0]):
@@ -36,6 +39,39 @@ def test_orientation_maps_points_like_rot90(k: int) -> None:
             assert disp[yd, xd] == stored[int(ys), int(xs)]
             assert o.to_display(xs, ys) == (xd, yd)
             assert np.allclose(A @ [xd, yd, 1], [xs, ys])
+
+
+@pytest.mark.parametrize("mirrored", [False, True])
+@pytest.mark.parametrize("rotation", [0, 90, 180, -90])
+def test_display_matrix_rotation_and_mirror_are_both_read(
+    tmp_path: Path, rotation: int, mirrored: bool
+) -> None:
+    """PyAV's frame.rotation reads a mirror alone as -180 degrees (upside down) and drops it from the others;
+    the decoder reads the matrix itself, as ffmpeg's autorotate does (display = fliplr(rot90(stored)))."""
+    path = encode_video(tmp_path / "m.mp4", _frames(2), fps=30, rotation_deg=rotation, mirrored=mirrored)
+    f = next(iter_frames(path))
+    assert (f.orientation.rotation_deg % 360, f.orientation.mirrored) == (rotation % 360, mirrored)
+    p = probe_video(path)
+    assert (p.rotation_deg % 360, p.mirrored) == (rotation % 360, mirrored)
+    assert (p.width, p.height) == ((180, 320) if rotation in (90, -90) else (320, 180))
+
+
+def test_a_display_matrix_that_is_no_quarter_turn_is_refused(tmp_path: Path) -> None:
+    path = tmp_path / "tilted.mp4"
+    with av.open(str(path), "w") as container:
+        stream = container.add_stream("libx264", rate=30)
+        stream.width, stream.height, stream.pix_fmt = 64, 48, "yuv420p"
+        stream.set_display_rotation(30)
+        for rgb in _frames(2, 64, 48):
+            for packet in stream.encode(av.VideoFrame.from_ndarray(rgb, format="rgb24")):
+                container.mux(packet)
+        for packet in stream.encode():
+            container.mux(packet)
+    with pytest.raises(DecodeError, match="tilted.mp4.*not a quarter turn") as exc:
+        next(iter_frames(path))
+    assert exc.value.reason == "unsupported_orientation"
+    with pytest.raises(ProbeError, match="tilted.mp4.*not a quarter turn"):
+        probe_video(path)
 
 
 def test_planes_are_the_decoded_pixels_and_times_exact(tmp_path: Path) -> None:

@@ -231,9 +231,15 @@ def test_rotated_video_gives_display_coordinates(
     # a portrait take: the phone stores the pixels turned and says so in the display matrix
     stored = np.ascontiguousarray(np.rot90(base, k=-1))
     rotated = encode_video(tmp_path / "rot.mp4", [stored] * 3, fps=30, rotation_deg=90)
+    # ... or mirrored (a display matrix with a left-right flip; PyAV's frame.rotation reads it as -180)
+    mirrored = encode_video(
+        tmp_path / "mirrored.mp4", [np.ascontiguousarray(base[:, ::-1])] * 3, fps=30, mirrored=True
+    )
     a, _, _ = _run(upright, locator, every_n=1)
     b, _, _ = _run(rotated, locator, every_n=1)
+    c, _, _ = _run(mirrored, locator, every_n=1)
     assert np.abs(a - b).max() < 1.5  # same face, same display coordinates (pixels)
+    assert np.abs(a - c).max() < 1.5  # and the same eyes: the subject's left is still the left
 
 
 def test_percentiles_linear_is_numpys_percentile_bit_for_bit() -> None:

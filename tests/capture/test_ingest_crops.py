@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 from pathlib import Path
 
 import cv2
@@ -66,19 +67,26 @@ def test_hlg_crop_keeps_the_bt2020_matrix(tmp_path: Path) -> None:
     assert np.abs(bt601.astype(int) - full[120, 160].astype(int)).max() >= 3
 
 
-def test_rotated_video_crops_equal_upright_ones(tmp_path: Path) -> None:
+def test_rotated_and_mirrored_video_crops_equal_upright_ones(tmp_path: Path) -> None:
     scene = _scene()
     up = next(iter_frames(encode_video(tmp_path / "up.mp4", [scene] * 2, fps=30)))
-    for rot, k in ((90, -1), (-90, 1), (180, 2)):
-        stored = np.ascontiguousarray(np.rot90(scene, k=k))
+    for (rot, k), mirrored in itertools.product(((0, 0), (90, -1), (-90, 1), (180, 2)), (False, True)):
+        if not rot and not mirrored:
+            continue
+        # the phone stores the display's mirror image turned, and says so in the display matrix
+        stored = np.ascontiguousarray(np.rot90(scene[:, ::-1] if mirrored else scene, k=k))
+        name = f"r{rot}{'m' if mirrored else ''}.mp4"
         frame = next(
-            iter_frames(encode_video(tmp_path / f"r{rot}.mp4", [stored] * 2, fps=30, rotation_deg=rot))
+            iter_frames(
+                encode_video(tmp_path / name, [stored] * 2, fps=30, rotation_deg=rot, mirrored=mirrored)
+            )
         )
         assert frame.orientation.display_size == (320, 240)
         a = cut_crop(up, 150.0, 110.0, 20.0, 64)
         b = cut_crop(frame, 150.0, 110.0, 20.0, 64)
         assert a is not None and b is not None
-        assert np.abs(a.luma - b.luma)[3:-3, 3:-3].mean() < 0.02, rot
+        assert np.abs(a.luma - b.luma)[3:-3, 3:-3].mean() < 0.02, name
+        assert np.abs(a.rgb.astype(int) - b.rgb.astype(int))[3:-3, 3:-3].mean() < 6, name
 
 
 def test_crop_out_of_frame_is_none(tmp_path: Path) -> None:

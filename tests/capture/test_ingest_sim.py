@@ -8,8 +8,10 @@ that matches it.
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
+import av
 import numpy as np
 import pandas as pd
 import pyarrow.parquet as pq
@@ -21,7 +23,7 @@ from capture.crops import crop_video
 from capture.simulate import view_angle_deg
 from ciskit.cli import main
 from protocols import load_protocol
-from tests.capture.ingest_media import small_protocol_yaml
+from tests.capture.ingest_media import encode_video, small_protocol_yaml
 
 W, H = 1920, 1080
 
@@ -227,3 +229,79 @@ def test_interpolated_blink_frames_lie_between_the_detections_beside_them(
                         )
     assert halfway > 0  # frames held while the lids moved: halfway between the detections (constant rate)
     assert IngestOptions(interpolate_blinks=True).version() != IngestOptions().version()
+
+
+@pytest.mark.parametrize("rotation", [0, 90])
+def test_a_take_whose_display_matrix_mirrors_it_is_ingested_unmirrored(tmp_path: Path, rotation: int) -> None:
+    """A take stored mirrored (and turned), its display matrix saying so (``ciskit simulate --mirrored
+    [--rotation 90]``): ingest sees what a player shows, so each eye is found where the truth has it and
+    the subject's left eye is still the left; the take row records the mirror. Before the decoder read the
+    mirror (INGEST_VERSION 10) a mirror alone decoded upside down (no face) and with a rotation mirrored
+    (the eyes swapped: errors near 100 % of the inter-ocular distance).
+
+    Landscape: within 2 % as the upright take (measured max 1.5 %, the same take upright 1.8 %). Portrait
+    takes read 1.5-2.2 % median, 3.4-4.1 % max on this take, mirrored or not (90 and -90 alike, the
+    face seen 5 degrees from straight on), hence the looser bound there."""
+    args = f"--duration-s 0.4 --max-takes 1 --kinds position --mirrored --rotation {rotation}".split()
+    proto_path = _simulate(tmp_path, 30, *args)
+    session = next(p for p in (tmp_path / "sessions").iterdir() if (p / "session.yaml").is_file())
+    work = tmp_path / "work"
+    plan = plan_ingest([session], work, protocol=load_protocol(proto_path))
+    assert not plan.problems, plan.problems
+    assert all(ingest_take(job).ok for job in plan.jobs)
+    (row,) = read_takes(work).to_pylist()
+    size = (H, W) if rotation else (W, H)
+    assert (row["rotation_deg"], row["mirrored"], (row["width"], row["height"])) == (rotation, True, size)
+    truth = json.loads((tmp_path / "sessions" / "truth" / session.name / "truth.json").read_text())
+    (take,) = truth["takes"]
+    ours = read_crops(work, f"{session.name}/{take['take_id']}").drop(["crop_jpeg"]).to_pandas()
+    gt = pq.read_table(tmp_path / "sessions" / "truth" / session.name / take["truth_table"]).to_pandas()
+    df = _valid(ours.merge(gt, on=["frame_index", "eye"], suffixes=("", "_truth")))
+    assert len(df) >= 10 and df.face_found.all()
+    err = (
+        np.hypot(df.iris_x_px - df.iris_x_px_truth, df.iris_y_px - df.iris_y_px_truth)
+        / df.inter_ocular_px_truth
+    )
+    assert err.max() < (0.05 if rotation else 0.02), err.describe()
+
+
+def test_a_session_that_declares_its_selfies_mirrored_is_flipped_back(sim: dict, tmp_path: Path) -> None:
+    """A phone set to save selfies as previewed (iPhone: Mirror Front Camera) stores a mirror image and
+    no display matrix says so; ``session.yaml``'s ``phone: {selfies_mirrored: true}`` does, and ingest
+    flips the pixels back: the fixture's takes, re-encoded as mirror images, give their eyes where the
+    truth has them (left still the left), the take rows record the mirror, and a corrected declaration
+    re-ingests the takes (it is part of their ingest version)."""
+    session = tmp_path / sim["session"].name
+    shutil.copytree(sim["session"], session)
+    for video in sorted((session / "videos").glob("*.mp4")):
+        with av.open(str(video)) as container:
+            mirrored = [f.to_ndarray(format="rgb24")[:, ::-1] for f in container.decode(video=0)]
+        encode_video(video, mirrored, fps=30)
+    doc = yaml.safe_load((session / "session.yaml").read_text())
+    doc["phone"]["selfies_mirrored"] = True
+    (session / "session.yaml").write_text(yaml.safe_dump(doc))
+    proto = load_protocol(sim["work"].parent / "demo-middle-column.yaml")
+    work = tmp_path / "work"
+    plan = plan_ingest([session], work, protocol=proto)
+    assert plan.jobs and all(job.ingest_version.endswith("/unmirrored") for job in plan.jobs)
+    assert all(ingest_take(job).ok for job in plan.jobs)
+    rows = read_takes(work).to_pylist()
+    assert all(r["mirrored"] and r["rotation_deg"] == 0 for r in rows)
+    frames = []
+    for take in sim["truth"]["takes"]:
+        ours = read_crops(work, f"{session.name}/{take['take_id']}").drop(["crop_jpeg"]).to_pandas()
+        truth_dir = sim["work"].parent / "sessions" / "truth" / session.name
+        gt = pq.read_table(truth_dir / take["truth_table"]).to_pandas()
+        merged = ours.merge(gt, on=["frame_index", "eye"], suffixes=("", "_truth"))
+        frames.append(merged.assign(view_deg=view_angle_deg(take)))
+    df = _valid(pd.concat(frames, ignore_index=True))
+    assert len(df) >= 20 and df.face_found.all()
+    err = (
+        np.hypot(df.iris_x_px - df.iris_x_px_truth, df.iris_y_px - df.iris_y_px_truth)
+        / df.inter_ocular_px_truth
+    )
+    assert err[df.view_deg < 20].max() < 0.02 and err.max() < 0.04, err.describe()
+    assert not plan_ingest([session], work, protocol=proto).jobs  # finished: a rerun skips them
+    doc["phone"]["selfies_mirrored"] = False
+    (session / "session.yaml").write_text(yaml.safe_dump(doc))
+    assert len(plan_ingest([session], work, protocol=proto).jobs) == len(rows)

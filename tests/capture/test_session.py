@@ -87,6 +87,24 @@ def test_corrupt_session_yaml_names_the_file(tmp_path):
         load_session(tmp_path)
 
 
+def test_a_phone_that_mirrors_its_selfies_is_declared_and_written_back(tmp_path):
+    make_session(tmp_path)
+    assert load_session(tmp_path).info.selfies_mirrored is False  # the default: nothing declared
+    doc = yaml.safe_load((tmp_path / "session.yaml").read_text())
+    doc["phone"]["selfies_mirrored"] = True
+    (tmp_path / "session.yaml").write_text(yaml.safe_dump(doc))
+    info = load_session(tmp_path).info
+    assert info.selfies_mirrored is True
+    write_session_info(tmp_path / "copy", info)
+    assert (
+        yaml.safe_load((tmp_path / "copy" / "session.yaml").read_text())["phone"]["selfies_mirrored"] is True
+    )
+    doc["phone"]["selfies_mirrored"] = "yes"
+    (tmp_path / "session.yaml").write_text(yaml.safe_dump(doc))
+    with pytest.raises(SessionError, match=r"session\.yaml.*phone\.selfies_mirrored.*true or false"):
+        load_session(tmp_path)
+
+
 @pytest.mark.parametrize(
     ("video", "problem"),
     [

@@ -115,6 +115,7 @@ def make_fixture(root: Path, n_takes: int = 2, frames: int = FRAMES, label: bool
             "variable_frame_rate": False,
             "duration_s": frames / 30,
             "rotation_deg": 0,
+            "mirrored": False,
             "frame_count": frames,
             "phone_pose_ok": True,
             "phone_R_world": r_world.reshape(-1).tolist(),

@@ -66,6 +66,7 @@ def take_row(session_id: str, take_id: str, protocol: str = "demo", **over: Any)
         "variable_frame_rate": False,
         "duration_s": 1.0,
         "rotation_deg": 0,
+        "mirrored": False,
         "frame_count": 30,
         "phone_pose_ok": True,
         "phone_pose_reason": None,
