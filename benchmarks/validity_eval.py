@@ -205,6 +205,7 @@ def simulate_and_label(seed: int, root: Path, args: argparse.Namespace) -> tuple
                 str(seed),
                 *(["--width", str(args.width)] if args.width else []),
                 *(["--height", str(args.height)] if args.height else []),
+                *(["--rotation", str(args.rotation)] if args.rotation else []),
                 "--duration-s",
                 str(args.duration_s),
                 "--max-takes",
@@ -429,6 +430,13 @@ def add_session_args(p: argparse.ArgumentParser, seeds: list[int]) -> None:
     p.add_argument("--width", type=int, default=None, help="frame width (default: the protocol's)")
     p.add_argument("--height", type=int, default=None, help="frame height (default: the protocol's)")
     p.add_argument("--duration-s", type=float, default=2.0)
+    p.add_argument(
+        "--rotation",
+        type=int,
+        choices=(0, 90, -90, 180),
+        default=0,
+        help="the videos' display rotation (90: portrait takes, as a phone held upright records them)",
+    )
     p.add_argument("--max-takes", type=int, default=4)
     p.add_argument(
         "--subjects",

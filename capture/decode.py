@@ -169,8 +169,9 @@ _DISPLAY_MATRIX_SIGNS = {
 def display_orientation(frame: av.VideoFrame, path: Path | str = "") -> Orientation:
     """The rotation and mirror of ``frame``'s display matrix (none: stored is display).
 
-    Raises DecodeError for a matrix that is not a quarter turn with or without a mirror (crops and eye
-    positions are mapped by whole pixels; such a file is not what a phone writes)."""
+    Raises DecodeError for a matrix that is not a quarter turn with or without a mirror, at one scale on
+    both axes (crops and eye positions are mapped by whole pixels; such a file is not what a phone
+    writes)."""
     matrix = frame.side_data.get(_DISPLAYMATRIX) if frame.side_data else None
     if matrix is None:
         return Orientation(0, frame.width, frame.height)

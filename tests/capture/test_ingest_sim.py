@@ -239,9 +239,9 @@ def test_a_take_whose_display_matrix_mirrors_it_is_ingested_unmirrored(tmp_path:
     mirror (INGEST_VERSION 10) a mirror alone decoded upside down (no face) and with a rotation mirrored
     (the eyes swapped: errors near 100 % of the inter-ocular distance).
 
-    Landscape: within 2 % as the upright take (measured max 1.5 %, the same take upright 1.8 %). Portrait
-    takes read 1.5-2.2 % median, 3.4-4.1 % max on this take, mirrored or not (90 and -90 alike, the
-    face seen 5 degrees from straight on), hence the looser bound there."""
+    Landscape: within 2 % as the upright take (measured max 1.5 %, the same take upright 1.8 %). This
+    portrait take reads 1.5-2.2 % median, 3.4-4.1 % max mirrored or not (90 and -90 alike), hence the
+    looser bound there: one take's luck (over 12 takes portrait and landscape read alike, docs/ingest.md)."""
     args = f"--duration-s 0.4 --max-takes 1 --kinds position --mirrored --rotation {rotation}".split()
     proto_path = _simulate(tmp_path, 30, *args)
     session = next(p for p in (tmp_path / "sessions").iterdir() if (p / "session.yaml").is_file())
