@@ -138,6 +138,10 @@ td.box{{font-size:14pt;text-align:center}} @media print{{tr{{page-break-inside:a
 <p>Protocol <b>{html.escape(protocol.ref)}</b>: {len(takes)} takes; each selfie video at least
 {protocol.take.min_duration_s:g} s at {protocol.take.fps:g} fps, {protocol.take.width}x{protocol.take.height};
 then the AprilTag photo with the rear camera, phone held still. Tick each take when both files are saved.</p>
+<p>Before the first take: check whether the phone saves selfies mirrored (iPhone: Settings &gt; Camera &gt;
+Mirror Front Camera; some Android phones: "save selfies as previewed"). Turn it off, or write
+<code>selfies_mirrored: true</code> under <code>phone:</code> in the session's <code>session.yaml</code>:
+a mirrored selfie otherwise swaps the subject's eyes and mirrors the reflection.</p>
 <table><tr><th>#</th><th>done</th><th>take id</th><th>run</th><th>region</th><th>position</th><th>yaw / pitch</th><th>video file</th></tr>
 {"".join(rows)}</table></body></html>
 """

@@ -135,6 +135,7 @@ def test_plan_files_round_trip(tmp_path: Path, paper):
     assert csv_path.read_text() == plan_to_csv(takes)
     page = html_path.read_text()
     assert page.count("&#9744;") == len(takes) and "S01" in page
+    assert "Mirror Front Camera" in page and "selfies_mirrored: true" in page  # the operator's check
     assert not list(tmp_path.glob(".*"))  # no temporary files left behind
 
 
