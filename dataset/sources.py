@@ -94,7 +94,12 @@ def _read(path: Path, schema: pa.Schema, what: str) -> pa.Table:
     have = set(table.column_names)
     missing = [n for n in schema.names if n not in have]
     if missing:
-        raise DatasetError(f"{path}: {what} file lacks columns {missing}")
+        hint = (
+            " (an older ciskit wrote it: run ciskit ingest again, which redoes such takes)"
+            if what == "take"
+            else ""
+        )
+        raise DatasetError(f"{path}: {what} file lacks columns {missing}{hint}")
     if table.column_names != schema.names:
         table = table.select(schema.names)
     if not table.schema.equals(schema, check_metadata=False):

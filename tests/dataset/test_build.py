@@ -282,3 +282,14 @@ def test_rows_without_a_crop_are_kept_with_a_null_image(make_work_dir, tmp_path)
     pytest.importorskip("torch")
     assert sum(1 for _ in CropStream(root, valid_only=False)) == 20
     assert verify(root, deep=True).ok
+
+
+def test_a_take_file_of_an_older_ingest_says_to_ingest_again(make_work_dir, tmp_path):
+    """A work dir whose take files predate a TAKE_SCHEMA column (INGEST_VERSION 10's ``mirrored``) fails
+    its session with the missing column named and what to do about it."""
+    w = make_work_dir(subjects=("S01",), frames=2, max_takes=2)
+    t = next((w.root / "ingest/takes/S01-D2").glob("*.parquet"))
+    pq.write_table(pq.read_table(t).drop_columns(["mirrored"]), t)
+    rep = build_dataset(w.root, tmp_path / "ds")
+    assert rep.failed and rep.failed[0][0] == "S01-D2"
+    assert "lacks columns ['mirrored']" in rep.failed[0][1] and "run ciskit ingest again" in rep.failed[0][1]
