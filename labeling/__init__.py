@@ -10,6 +10,8 @@ Public face:
   the measures relative to the take (a whole take's crop rows).
 * :func:`calibrate` -> :class:`Calibration`: fit thresholds to a hand-labelled CSV.
 * :func:`write_report`: the self-contained HTML validity report.
+* :func:`mirror_evidence` -> :class:`MirrorEvidence`: whether a session's pose takes say its selfies are
+  mirror images ingest was not told of (``ciskit label`` warns, the report shows it).
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ class LabelingError(Exception):
 
 
 from labeling.calibrate import Calibration, calibrate, read_hand_labels  # noqa: E402
+from labeling.checks import MirrorEvidence, mirror_evidence  # noqa: E402
 from labeling.run import LabelRunSummary, label_take, label_work_dir  # noqa: E402
 from labeling.schema import LABEL_SCHEMA, LABEL_SCHEMA_VERSION, REASONS  # noqa: E402
 from labeling.store import label_shards, labels_path, read_labels  # noqa: E402
@@ -52,6 +55,7 @@ __all__ = [
     "Calibration",
     "LabelRunSummary",
     "LabelingError",
+    "MirrorEvidence",
     "Thresholds",
     "Validity",
     "calibrate",
@@ -59,6 +63,7 @@ __all__ = [
     "label_take",
     "label_work_dir",
     "labels_path",
+    "mirror_evidence",
     "parse_overrides",
     "read_hand_labels",
     "read_labels",

@@ -23,6 +23,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from labeling import LabelingError, figures, source
+from labeling.checks import mirror_evidence
 from labeling.labels import ProtocolCache
 from labeling.schema import REASONS
 from labeling.store import read_labels
@@ -409,6 +410,15 @@ def _section_spot_area(work: Path, labels: pa.Table, max_per_take: int) -> str:
     return "\n".join(parts)
 
 
+def _section_checks(work: Path) -> str:
+    """A warning at the top for each session whose pose takes look mirrored (labeling.checks); else nothing."""
+    doubts = [e for e in mirror_evidence(work) if e.looks_mirrored]
+    if not doubts:
+        return ""
+    items = "".join(f"<li>{html.escape(e.message())}</li>" for e in doubts)
+    return f"<div id=checks style='border:2px solid #c33;padding:4px 12px'><b>Check these sessions</b><ul>{items}</ul></div>"
+
+
 def write_report(
     work_dir: Path | str,
     out_dir: Path | str,
@@ -441,6 +451,7 @@ def write_report(
         "<p><a href=#summary>valid crops</a> | <a href=#reasons>reasons</a> | <a href=#regions>regions</a> | "
         "<a href=#examples>examples</a> | <a href=#subjects>phone and subjects</a> | "
         "<a href=#coverage>coverage</a> | <a href=#spot>spot area</a></p>",
+        _section_checks(work),
         _section_summary(labels, labelled_takes),
         _section_heatmaps(labels, protos),
         _section_examples(work, labels, examples_per_reason),

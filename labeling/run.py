@@ -25,6 +25,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from labeling import LabelingError, source
+from labeling.checks import mirror_evidence
 from labeling.labels import CROP_KEY_COLUMNS, ProtocolCache, label_table
 from labeling.schema import LABEL_SCHEMA_VERSION
 from labeling.store import MANIFEST, META_KEY, label_shards, labels_path, labels_root, read_provenance
@@ -56,6 +57,8 @@ class LabelRunSummary:
     seconds: float
     thresholds: dict[str, dict[str, float]] = field(default_factory=dict)  # protocol ref -> thresholds
     failed: list[tuple[str, str]] = field(default_factory=list)
+    # session-level doubts about what ingest found (labeling.checks: selfies that look mirrored)
+    warnings: list[str] = field(default_factory=list)
 
     @property
     def rows_per_s(self) -> float:
@@ -69,6 +72,7 @@ class LabelRunSummary:
             f"  {self.rows} crops labelled in {self.seconds:.2f} s ({self.rows_per_s:,.0f} rows/s), {share}",
         ]
         out += [f"  FAILED {tid}: {msg}" for tid, msg in self.failed]
+        out += [f"  WARNING {msg}" for msg in self.warnings]
         return out
 
 
@@ -244,6 +248,7 @@ def label_work_dir(
         seconds=time.perf_counter() - t0,
         thresholds={ref: dict(t.values) for ref, t in thresholds_by_ref.items()},
         failed=failed,
+        warnings=[e.message() for e in mirror_evidence(work) if e.looks_mirrored],
     )
     labels_root(work).mkdir(parents=True, exist_ok=True)
     write_text_atomic(labels_root(work) / MANIFEST, json.dumps(asdict(summary), indent=2, sort_keys=True))

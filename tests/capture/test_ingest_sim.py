@@ -22,6 +22,7 @@ from capture import IngestOptions, ingest_take, plan_ingest, read_crops, read_ta
 from capture.crops import crop_video
 from capture.simulate import view_angle_deg
 from ciskit.cli import main
+from labeling import label_work_dir, mirror_evidence, write_report
 from protocols import load_protocol
 from tests.capture.ingest_media import encode_video, small_protocol_yaml
 
@@ -270,17 +271,31 @@ def test_a_session_that_declares_its_selfies_mirrored_is_flipped_back(sim: dict,
     no display matrix says so; ``session.yaml``'s ``phone: {selfies_mirrored: true}`` does, and ingest
     flips the pixels back: the fixture's takes, re-encoded as mirror images, give their eyes where the
     truth has them (left still the left), the take rows record the mirror, and a corrected declaration
-    re-ingests the takes (it is part of their ingest version)."""
+    re-ingests the takes (it is part of their ingest version). Undeclared, labelling warns that the
+    session looks mirrored (labeling.checks: the pose take's eye sizes against the plan's head turn)."""
     session = tmp_path / sim["session"].name
     shutil.copytree(sim["session"], session)
     for video in sorted((session / "videos").glob("*.mp4")):
         with av.open(str(video)) as container:
             mirrored = [f.to_ndarray(format="rgb24")[:, ::-1] for f in container.decode(video=0)]
         encode_video(video, mirrored, fps=30)
+    proto = load_protocol(sim["work"].parent / "demo-middle-column.yaml")
+    # undeclared, the eyes are found as each other: the yaw +30 pose take's nearer eye looks the smaller,
+    # and labelling says so (the fixture's own session does not look mirrored)
+    undeclared = tmp_path / "undeclared"
+    assert all(ingest_take(job).ok for job in plan_ingest([session], undeclared, protocol=proto).jobs)
+    (evidence,) = mirror_evidence(undeclared)
+    assert evidence.takes_judged == 1 and evidence.looks_mirrored, evidence
+    assert evidence.ratios[0][1] < 0.95
+    summary = label_work_dir(undeclared, protocol=proto)
+    assert len(summary.warnings) == 1 and "selfies_mirrored: true" in summary.warnings[0]
+    page = write_report(undeclared, tmp_path / "report", protocol=proto).read_text()
+    assert "Check these sessions" in page and "the selfies look mirrored" in page
+    (fixture,) = mirror_evidence(sim["work"])
+    assert fixture.takes_judged == 1 and not fixture.looks_mirrored and fixture.ratios[0][1] > 1.05
     doc = yaml.safe_load((session / "session.yaml").read_text())
     doc["phone"]["selfies_mirrored"] = True
     (session / "session.yaml").write_text(yaml.safe_dump(doc))
-    proto = load_protocol(sim["work"].parent / "demo-middle-column.yaml")
     work = tmp_path / "work"
     plan = plan_ingest([session], work, protocol=proto)
     assert plan.jobs and all(job.ingest_version.endswith("/unmirrored") for job in plan.jobs)
@@ -301,6 +316,7 @@ def test_a_session_that_declares_its_selfies_mirrored_is_flipped_back(sim: dict,
         / df.inter_ocular_px_truth
     )
     assert err[df.view_deg < 20].max() < 0.02 and err.max() < 0.04, err.describe()
+    assert not any(e.looks_mirrored for e in mirror_evidence(work))
     assert not plan_ingest([session], work, protocol=proto).jobs  # finished: a rerun skips them
     doc["phone"]["selfies_mirrored"] = False
     (session / "session.yaml").write_text(yaml.safe_dump(doc))
