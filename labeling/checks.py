@@ -4,8 +4,8 @@ A phone that saves its selfies mirrored (iPhone: Mirror Front Camera) writes a m
 display matrix records; unless ``session.yaml`` declares it (``phone.selfies_mirrored``), ingest finds
 the eyes as each other (left for right) and the spot's geometry mirrored, and nothing else says so. The
 pose takes do: a head turned by the plan's yaw brings one eye nearer the camera, which then looks bigger
-(the simulator's yaw +30 takes: the farther eye's iris radius 0.86-0.90 of the nearer's at 1080p, 0.99-1.04
-at yaw 0). In a mirrored take the eye the plan brings nearer looks the smaller one.
+(the simulator's yaw +-30 takes: the nearer eye's iris radius 1.09-1.17 times the farther's, 4K and
+1080p; at yaw 0 the two within 4 %). In a mirrored take the eye the plan brings nearer looks the smaller.
 """
 
 from __future__ import annotations
