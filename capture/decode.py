@@ -17,7 +17,7 @@ import queue
 import struct
 import threading
 from collections.abc import Generator, Iterator
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 from typing import cast
 
@@ -91,7 +91,7 @@ class Orientation:
     ``rotation_deg`` is counter-clockwise as PyAV's ``frame.rotation``; ``mirrored``: the display matrix
     also flips the picture left to right, after the rotation. The display image is
     ``np.rot90(stored, k=rotation_deg // 90)``, then ``np.fliplr`` if mirrored: what ffmpeg's autorotate
-    and players show (checked against ffmpeg 5.1 on all eight orientations). Pixel centres are at integer
+    and players show (checked against ffmpeg 5.1 on the four mirrored orientations and two plain ones). Pixel centres are at integer
     coordinates.
     """
 
@@ -166,15 +166,16 @@ _DISPLAY_MATRIX_SIGNS = {
 }
 
 
-def display_orientation(frame: av.VideoFrame, path: Path | str = "") -> Orientation:
-    """The rotation and mirror of ``frame``'s display matrix (none: stored is display).
+def display_orientation(frame: av.VideoFrame, path: Path | str = "", mirror: bool = False) -> Orientation:
+    """The rotation and mirror of ``frame``'s display matrix (none: stored is display); ``mirror``: the
+    pixels are also a mirror image the matrix does not mention (``iter_frames``), flipped back on top.
 
     Raises DecodeError for a matrix that is not a quarter turn with or without a mirror, at one scale on
     both axes (crops and eye positions are mapped by whole pixels; such a file is not what a phone
     writes)."""
     matrix = frame.side_data.get(_DISPLAYMATRIX) if frame.side_data else None
     if matrix is None:
-        return Orientation(0, frame.width, frame.height)
+        return Orientation(0, frame.width, frame.height, mirror)
     a, b, _, c, d, _, _, _, _ = struct.unpack("=9i", bytes(memoryview(matrix)))
     key = tuple(int(np.sign(v)) for v in (a, b, c, d))
     found = _DISPLAY_MATRIX_SIGNS.get(key)  # type: ignore[arg-type]
@@ -186,7 +187,7 @@ def display_orientation(frame: av.VideoFrame, path: Path | str = "") -> Orientat
             path=str(path),
         )
     rotation, mirrored = found
-    return Orientation(rotation, frame.width, frame.height, mirrored)
+    return Orientation(rotation, frame.width, frame.height, mirrored != mirror)
 
 
 _SWS_COLORSPACE = {1: "ITU709", 4: "FCC", 5: "ITU601", 6: "ITU601", 7: "SMPTE240M", 9: "BT2020", 10: "BT2020"}
@@ -395,9 +396,7 @@ def _decode_frames(
                         continue
                     if segment.stop_pts is not None and frame.pts >= segment.stop_pts:
                         break
-                orientation = display_orientation(frame, path)  # before a reformat drops side data
-                if mirror:
-                    orientation = replace(orientation, mirrored=not orientation.mirrored)
+                orientation = display_orientation(frame, path, mirror)  # before a reformat drops side data
                 name = frame.format.name
                 if name not in _PLANAR:
                     if not warned:

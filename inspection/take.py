@@ -19,7 +19,7 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -100,9 +100,7 @@ def encoded_frames(video: Path, options: RecordingOptions, mirror: bool = False)
                     break
                 if index % options.frame_step:
                     continue
-                orientation = display_orientation(frame, video)
-                if mirror:
-                    orientation = replace(orientation, mirrored=not orientation.mirrored)
+                orientation = display_orientation(frame, video, mirror)
                 quarter = orientation.k % 2 == 1
                 disp_w, disp_h = (frame.height, frame.width) if quarter else (frame.width, frame.height)
                 out_w = min(options.frame_width_px, disp_w) // 2 * 2
