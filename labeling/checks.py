@@ -10,8 +10,10 @@ pose takes do: a head turned by the plan's yaw brings one eye nearer the camera,
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pyarrow.compute as pc
@@ -48,15 +50,22 @@ class MirrorEvidence:
 
 
 def mirror_evidence(work_dir: Path | str) -> list[MirrorEvidence]:
-    """Per session with judged pose takes, what its eyes' sizes say of a mirror (see the module's text).
+    """Per session with judged pose takes, what its eyes' sizes say of a mirror (see the module's text)."""
+    work = Path(work_dir)
+    shards = {(s, t): p for s, t, p in source.crop_shards(work)}
+    return mirror_evidence_of(source.read_takes(work).to_pylist(), shards)
+
+
+def mirror_evidence_of(
+    take_rows: Iterable[Mapping[str, Any]], shards: Mapping[tuple[str, str], Path]
+) -> list[MirrorEvidence]:
+    """:func:`mirror_evidence` from take rows (TAKE_SCHEMA) and their crop shards by (session, take), for a
+    caller that has read them already.
 
     Left is the subject's own; a positive yaw turns the head so that the right eye comes nearer the
     camera (the protocol's convention, as the simulator renders it)."""
-    work = Path(work_dir)
-    takes = source.read_takes(work)
-    shards = {(s, t): p for s, t, p in source.crop_shards(work)}
     by_session: dict[str, list[tuple[str, float]]] = {}
-    for row in takes.to_pylist():
+    for row in take_rows:
         yaw = row.get("yaw_deg")
         key = (row["session_id"], row["take_id"])
         if row["status"] != "ok" or yaw is None or abs(yaw) < MIRROR_MIN_YAW_DEG or key not in shards:

@@ -25,7 +25,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from labeling import LabelingError, source
-from labeling.checks import mirror_evidence
+from labeling.checks import mirror_evidence_of
 from labeling.labels import CROP_KEY_COLUMNS, ProtocolCache, label_table
 from labeling.schema import LABEL_SCHEMA_VERSION
 from labeling.store import MANIFEST, META_KEY, label_shards, labels_path, labels_root, read_provenance
@@ -248,7 +248,7 @@ def label_work_dir(
         seconds=time.perf_counter() - t0,
         thresholds={ref: dict(t.values) for ref, t in thresholds_by_ref.items()},
         failed=failed,
-        warnings=[e.message() for e in mirror_evidence(work) if e.looks_mirrored],
+        warnings=[e.message() for e in mirror_evidence_of(ok_rows, shards) if e.looks_mirrored],
     )
     labels_root(work).mkdir(parents=True, exist_ok=True)
     write_text_atomic(labels_root(work) / MANIFEST, json.dumps(asdict(summary), indent=2, sort_keys=True))
