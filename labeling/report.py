@@ -23,7 +23,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from labeling import LabelingError, figures, source
-from labeling.checks import mirror_evidence
+from labeling.checks import mirror_evidence_of
 from labeling.labels import ProtocolCache
 from labeling.schema import REASONS
 from labeling.store import read_labels
@@ -410,9 +410,10 @@ def _section_spot_area(work: Path, labels: pa.Table, max_per_take: int) -> str:
     return "\n".join(parts)
 
 
-def _section_checks(work: Path) -> str:
+def _section_checks(work: Path, takes: list[dict[str, Any]]) -> str:
     """A warning at the top for each session whose pose takes look mirrored (labeling.checks); else nothing."""
-    doubts = [e for e in mirror_evidence(work) if e.looks_mirrored]
+    shards = {(s, t): p for s, t, p in source.crop_shards(work)}
+    doubts = [e for e in mirror_evidence_of(takes, shards) if e.looks_mirrored]
     if not doubts:
         return ""
     items = "".join(f"<li>{html.escape(e.message())}</li>" for e in doubts)
@@ -451,7 +452,7 @@ def write_report(
         "<p><a href=#summary>valid crops</a> | <a href=#reasons>reasons</a> | <a href=#regions>regions</a> | "
         "<a href=#examples>examples</a> | <a href=#subjects>phone and subjects</a> | "
         "<a href=#coverage>coverage</a> | <a href=#spot>spot area</a></p>",
-        _section_checks(work),
+        _section_checks(work, takes),
         _section_summary(labels, labelled_takes),
         _section_heatmaps(labels, protos),
         _section_examples(work, labels, examples_per_reason),
