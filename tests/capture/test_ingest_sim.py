@@ -78,18 +78,32 @@ def sim(tmp_path_factory: pytest.TempPathFactory) -> dict:
     outcomes = [ingest_take(job) for job in plan.jobs]
     assert all(o.ok for o in outcomes), outcomes
     truth = json.loads((out / "truth" / session.name / "truth.json").read_text())
+    frames = _with_truth(work, session.name, out / "truth" / session.name, truth["takes"])
+    return {"truth": truth, "frames": frames, "work": work, "session": session}
+
+
+def _with_truth(work: Path, session_id: str, truth_dir: Path, takes: list[dict]) -> pd.DataFrame:
+    """Every crop row of ``takes`` (truth.json's) joined with the simulator's truth on (frame, eye), and
+    the take's view angle."""
     frames = []
-    for take in truth["takes"]:
-        ours = read_crops(work, f"{session.name}/{take['take_id']}").drop(["crop_jpeg"]).to_pandas()
-        gt = pq.read_table(out / "truth" / session.name / take["truth_table"]).to_pandas()
+    for take in takes:
+        ours = read_crops(work, f"{session_id}/{take['take_id']}").drop(["crop_jpeg"]).to_pandas()
+        gt = pq.read_table(truth_dir / take["truth_table"]).to_pandas()
         merged = ours.merge(gt, on=["frame_index", "eye"], suffixes=("", "_truth"))
-        merged["view_deg"] = view_angle_deg(take)
-        frames.append(merged)
-    return {"truth": truth, "frames": pd.concat(frames, ignore_index=True), "work": work, "session": session}
+        frames.append(merged.assign(view_deg=view_angle_deg(take)))
+    return pd.concat(frames, ignore_index=True)
 
 
 def _valid(df: pd.DataFrame) -> pd.DataFrame:
     return df[df.eye_in_frame_truth & ~df.blink & ~df.occluded & ~df.motion_blur_truth]
+
+
+def _centre_error(df: pd.DataFrame) -> pd.Series:
+    """Each row's distance from the true iris centre over the true inter-ocular distance."""
+    return (
+        np.hypot(df.iris_x_px - df.iris_x_px_truth, df.iris_y_px - df.iris_y_px_truth)
+        / df.inter_ocular_px_truth
+    )
 
 
 def test_eye_centres_within_2_percent_of_inter_ocular_distance(sim: dict) -> None:
@@ -108,10 +122,7 @@ def test_eye_centres_within_2_percent_of_inter_ocular_distance(sim: dict) -> Non
     df = _valid(sim["frames"])
     assert len(df) >= 20
     assert df.face_found.all() and df.eye_in_frame.all()
-    err = (
-        np.hypot(df.iris_x_px - df.iris_x_px_truth, df.iris_y_px - df.iris_y_px_truth)
-        / df.inter_ocular_px_truth
-    )
+    err = _centre_error(df)
     frontal = df.view_deg < 20
     assert frontal.sum() >= 10
     assert err[frontal].max() < 0.02, err[frontal].describe()
@@ -253,16 +264,12 @@ def test_a_take_whose_display_matrix_mirrors_it_is_ingested_unmirrored(tmp_path:
     (row,) = read_takes(work).to_pylist()
     size = (H, W) if rotation else (W, H)
     assert (row["rotation_deg"], row["mirrored"], (row["width"], row["height"])) == (rotation, True, size)
-    truth = json.loads((tmp_path / "sessions" / "truth" / session.name / "truth.json").read_text())
-    (take,) = truth["takes"]
-    ours = read_crops(work, f"{session.name}/{take['take_id']}").drop(["crop_jpeg"]).to_pandas()
-    gt = pq.read_table(tmp_path / "sessions" / "truth" / session.name / take["truth_table"]).to_pandas()
-    df = _valid(ours.merge(gt, on=["frame_index", "eye"], suffixes=("", "_truth")))
+    truth_dir = tmp_path / "sessions" / "truth" / session.name
+    truth = json.loads((truth_dir / "truth.json").read_text())
+    assert len(truth["takes"]) == 1
+    df = _valid(_with_truth(work, session.name, truth_dir, truth["takes"]))
     assert len(df) >= 10 and df.face_found.all()
-    err = (
-        np.hypot(df.iris_x_px - df.iris_x_px_truth, df.iris_y_px - df.iris_y_px_truth)
-        / df.inter_ocular_px_truth
-    )
+    err = _centre_error(df)
     assert err.max() < (0.05 if rotation else 0.02), err.describe()
 
 
@@ -302,19 +309,10 @@ def test_a_session_that_declares_its_selfies_mirrored_is_flipped_back(sim: dict,
     assert all(ingest_take(job).ok for job in plan.jobs)
     rows = read_takes(work).to_pylist()
     assert all(r["mirrored"] and r["rotation_deg"] == 0 for r in rows)
-    frames = []
-    for take in sim["truth"]["takes"]:
-        ours = read_crops(work, f"{session.name}/{take['take_id']}").drop(["crop_jpeg"]).to_pandas()
-        truth_dir = sim["work"].parent / "sessions" / "truth" / session.name
-        gt = pq.read_table(truth_dir / take["truth_table"]).to_pandas()
-        merged = ours.merge(gt, on=["frame_index", "eye"], suffixes=("", "_truth"))
-        frames.append(merged.assign(view_deg=view_angle_deg(take)))
-    df = _valid(pd.concat(frames, ignore_index=True))
+    truth_dir = sim["work"].parent / "sessions" / "truth" / session.name
+    df = _valid(_with_truth(work, session.name, truth_dir, sim["truth"]["takes"]))
     assert len(df) >= 20 and df.face_found.all()
-    err = (
-        np.hypot(df.iris_x_px - df.iris_x_px_truth, df.iris_y_px - df.iris_y_px_truth)
-        / df.inter_ocular_px_truth
-    )
+    err = _centre_error(df)
     assert err[df.view_deg < 20].max() < 0.02 and err.max() < 0.04, err.describe()
     assert not any(e.looks_mirrored for e in mirror_evidence(work))
     assert not plan_ingest([session], work, protocol=proto).jobs  # finished: a rerun skips them
