@@ -57,16 +57,7 @@ def test_display_matrix_rotation_and_mirror_are_both_read(
 
 
 def test_a_display_matrix_that_is_no_quarter_turn_is_refused(tmp_path: Path) -> None:
-    path = tmp_path / "tilted.mp4"
-    with av.open(str(path), "w") as container:
-        stream = container.add_stream("libx264", rate=30)
-        stream.width, stream.height, stream.pix_fmt = 64, 48, "yuv420p"
-        stream.set_display_rotation(30)
-        for rgb in _frames(2, 64, 48):
-            for packet in stream.encode(av.VideoFrame.from_ndarray(rgb, format="rgb24")):
-                container.mux(packet)
-        for packet in stream.encode():
-            container.mux(packet)
+    path = encode_video(tmp_path / "tilted.mp4", _frames(2, 64, 48), fps=30, rotation_deg=30)
     with pytest.raises(DecodeError, match="tilted.mp4.*not a quarter turn") as exc:
         next(iter_frames(path))
     assert exc.value.reason == "unsupported_orientation"
